@@ -1,0 +1,366 @@
+"""The dataset builder: scenes + clips, split by scene, canonicalised, cached on disk.
+
+Layout of a dataset directory::
+
+    manifest.json   config, its hash, counts, file checksums (identical for identical builds)
+    scenes.json     every room (furniture boxes, surfaces) and its split
+    train.pt        tensors of the train clips (torch.save, loads with weights_only=True)
+    test.pt         tensors of the test clips
+    build_info.json build_seconds and when (the only file that differs between builds)
+
+Each clip is *canonicalised* (DESIGN.md data contract): the first-frame pelvis
+is above the origin and faces +x; its scene points are expressed in the same
+frame and cropped around the clip. ``frame[i] = (x0, y0, yaw0)`` maps a clip's
+coordinates back to its world room (:func:`clip_to_world`).
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from .actions import ACTIONS, ActionError, generate_clip
+from .furniture import LABELS
+from .navigation import OccupancyGrid
+from .scene import POINT_LABELS, Scene, SceneConfig, generate_scene
+
+DATA_VERSION = 1
+OBJECT_LABELS: tuple[str, ...] = ("none",) + LABELS
+SPLITS = ("train", "test")
+
+
+class DatasetError(RuntimeError):
+    """A dataset directory that is missing, incomplete, corrupt or from another config."""
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    """What to build. ``action_mix`` gives the fraction of clips per action."""
+
+    name: str = "tiny"
+    train_scenes: int = 50
+    test_scenes: int = 10
+    clips_per_scene: int = 50
+    frames: int = 64
+    points_per_clip: int = 512
+    points_per_scene: int = 8192
+    crop_radius: float = 3.0
+    action_mix: dict = field(default_factory=lambda: {"walk": 0.3, "sit": 0.25, "stand_up": 0.15,
+                                                      "lie": 0.15, "idle": 0.15})
+    scene: SceneConfig = field(default_factory=SceneConfig)
+
+    def validate(self):
+        for k in ("train_scenes", "test_scenes", "clips_per_scene", "frames", "points_per_clip", "points_per_scene"):
+            v = getattr(self, k)
+            if not isinstance(v, int) or v <= 0:
+                raise ValueError(f"DatasetConfig.{k} must be a positive integer, got {v!r}")
+        if self.frames < 8 or self.frames % 2:
+            raise ValueError(f"DatasetConfig.frames must be even and >= 8 (latent steps are 2 frames), got {self.frames}")
+        if not self.crop_radius > 0:
+            raise ValueError(f"DatasetConfig.crop_radius must be positive, got {self.crop_radius}")
+        unknown = set(self.action_mix) - set(ACTIONS)
+        if unknown:
+            raise ValueError(f"unknown action(s) {sorted(unknown)} in action_mix; actions are {', '.join(ACTIONS)}")
+        if any(v < 0 for v in self.action_mix.values()) or sum(self.action_mix.values()) <= 0:
+            raise ValueError(f"action_mix weights must be >= 0 with a positive sum, got {self.action_mix}")
+        self.scene.validate()
+
+    def to_dict(self):
+        d = asdict(self)
+        d["scene"]["furniture"] = {k: list(v) for k, v in d["scene"]["furniture"].items()}
+        d["scene"]["require"] = [list(r) if isinstance(r, tuple) else r for r in self.scene.require]
+        return d
+
+    def hash(self, seed: int) -> str:
+        blob = json.dumps({"config": self.to_dict(), "seed": seed, "version": DATA_VERSION}, sort_keys=True)
+        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+PRESETS: dict[str, DatasetConfig] = {
+    "debug": DatasetConfig(name="debug", train_scenes=3, test_scenes=2, clips_per_scene=10),
+    "tiny": DatasetConfig(),
+    "small": DatasetConfig(name="small", train_scenes=200, test_scenes=40, clips_per_scene=50),
+    # HUMANISE-sized: 543 / 100 scenes, ~19.6k clips (Sec. 4.1), longer clips
+    "humanise": DatasetConfig(name="humanise", train_scenes=543, test_scenes=100, clips_per_scene=30, frames=96),
+}
+
+
+def preset(name: str) -> DatasetConfig:
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; presets are {', '.join(PRESETS)}")
+    return PRESETS[name]
+
+
+# ---------------------------------------------------------------------------------------------
+# canonical frames
+
+
+def _yaw_of(rot6d_root: np.ndarray) -> float:
+    # the 6D vector starts with the first column of R: where the body's forward (+x) points
+    return float(np.arctan2(rot6d_root[1], rot6d_root[0]))
+
+
+def _rotate_xy(xy: np.ndarray, yaw: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.stack([c * xy[..., 0] - s * xy[..., 1], s * xy[..., 0] + c * xy[..., 1]], -1)
+
+
+def world_to_clip(p: np.ndarray, frame) -> np.ndarray:
+    """Points ``(..., 2 or 3)`` from the room into a clip's canonical frame ``(x0, y0, yaw0)``."""
+    p = np.array(p, dtype=np.float64, copy=True)
+    p[..., :2] = _rotate_xy(p[..., :2] - np.asarray(frame[:2]), -float(frame[2]))
+    return p
+
+
+def clip_to_world(p, frame):
+    """Inverse of :func:`world_to_clip`; accepts numpy or torch ``(..., 2 or 3)``."""
+    is_t = isinstance(p, torch.Tensor)
+    a = p.detach().cpu().double().numpy() if is_t else np.array(p, dtype=np.float64, copy=True)
+    a[..., :2] = _rotate_xy(a[..., :2], float(frame[2])) + np.asarray(frame[:2], float)
+    return torch.tensor(a, dtype=p.dtype) if is_t else a
+
+
+def _canonicalise(clip, pts_world, labels_world, cfg: DatasetConfig, rng):
+    frame = np.array([clip.root[0, 0], clip.root[0, 1], _yaw_of(clip.rot6d[0, 0])])
+    root = world_to_clip(clip.root, frame).astype(np.float32)
+    joints = world_to_clip(clip.joints, frame).astype(np.float32)
+    path = world_to_clip(clip.path, frame).astype(np.float32)
+    rot6d = clip.rot6d.copy()
+    # the root rotation turns with the frame: R' = Rz(-yaw0) R; its two stored columns rotate in xy
+    for k in (0, 3):
+        rot6d[:, 0, k:k + 2] = _rotate_xy(rot6d[:, 0, k:k + 2], -frame[2])
+    # scene points around the clip, in the clip frame
+    centre = clip.root[:, :2].mean(0)
+    near = np.linalg.norm(pts_world[:, :2] - centre, axis=1) < cfg.crop_radius
+    idx = np.flatnonzero(near)
+    if len(idx) == 0:
+        idx = np.arange(len(pts_world))
+    pick = rng.choice(idx, cfg.points_per_clip, replace=len(idx) < cfg.points_per_clip)
+    points = world_to_clip(pts_world[pick], frame).astype(np.float32)
+    return dict(root=root, rot6d=rot6d.astype(np.float32), joints=joints, path=path,
+                foot_contact=clip.foot_contact, body_contact=clip.body_contact,
+                points=points, point_labels=labels_world[pick].astype(np.uint8),
+                frame=frame.astype(np.float32))
+
+
+def _actions_for(cfg: DatasetConfig, scene_idx: int, seed: int):
+    names = list(cfg.action_mix)
+    w = np.array([cfg.action_mix[a] for a in names], float)
+    counts = np.floor(w / w.sum() * cfg.clips_per_scene).astype(int)
+    rng = np.random.default_rng([seed, scene_idx, 1])
+    while counts.sum() < cfg.clips_per_scene:
+        counts[rng.choice(len(names), p=w / w.sum())] += 1
+    return [a for a, c in zip(names, counts) for _ in range(c)]
+
+
+def build_scene(args):
+    """Generate one scene and all its clips (a worker's unit of work)."""
+    cfg, seed, scene_idx = args
+    torch.set_num_threads(1)
+    scene = generate_scene(scene_idx, seed, cfg.scene)
+    grid = OccupancyGrid(scene)
+    pts, labs = scene.point_cloud(cfg.points_per_scene, seed=int(np.random.default_rng([seed, scene_idx, 2]).integers(2**31)))
+    pts, labs = pts.numpy().astype(np.float64), labs.numpy()
+    out = []
+    for k, action in enumerate(_actions_for(cfg, scene_idx, seed)):
+        rng = np.random.default_rng([seed, scene_idx, 100 + k])
+        try:
+            clip = generate_clip(scene, grid, action, rng, cfg.frames)
+        except ActionError:
+            clip = generate_clip(scene, grid, "walk", rng, cfg.frames)   # the room lacks that object
+        rec = _canonicalise(clip, pts, labs, cfg, rng)
+        rec.update(action=ACTIONS.index(clip.action), object_label=OBJECT_LABELS.index(clip.object_label),
+                   object_id=clip.object_id, scene_id=scene_idx)
+        out.append(rec)
+    return scene.to_dict(), out
+
+
+def _stack(records, key, dtype=None):
+    arr = np.stack([r[key] for r in records]) if isinstance(records[0][key], np.ndarray) else np.array([r[key] for r in records])
+    t = torch.from_numpy(np.ascontiguousarray(arr))
+    return t.to(dtype) if dtype is not None else t
+
+
+def _to_tensors(records) -> dict:
+    return dict(
+        root=_stack(records, "root"), rot6d=_stack(records, "rot6d"), joints=_stack(records, "joints"),
+        path=_stack(records, "path"), foot_contact=_stack(records, "foot_contact", torch.bool),
+        body_contact=_stack(records, "body_contact", torch.bool), points=_stack(records, "points"),
+        point_labels=_stack(records, "point_labels", torch.uint8), frame=_stack(records, "frame"),
+        action=_stack(records, "action", torch.long), object_label=_stack(records, "object_label", torch.long),
+        object_id=_stack(records, "object_id", torch.long), scene_id=_stack(records, "scene_id", torch.long),
+    )
+
+
+def _atomic_write(path: Path, write):
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    write(tmp)
+    os.replace(tmp, path)
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def is_built(out, config: DatasetConfig | str = "tiny", seed: int = 0) -> bool:
+    """Is there a complete dataset of this config and seed in ``out``?"""
+    cfg = preset(config) if isinstance(config, str) else config
+    try:
+        man = json.loads((Path(out) / "manifest.json").read_text())
+        return man.get("config_hash") == cfg.hash(seed) and all((Path(out) / f).exists() for f in man["files"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
+
+
+def build(out: str | os.PathLike, config: DatasetConfig | str = "tiny", seed: int = 0, workers: int | None = None,
+          progress: bool = True, force: bool = False) -> Path:
+    """Build a dataset into ``out`` (or reuse the one there if its config hash matches).
+
+    Returns the directory. ``workers`` defaults to the number of CPU cores;
+    results do not depend on it (every scene and clip has its own seed).
+    """
+    cfg = preset(config) if isinstance(config, str) else config
+    cfg.validate()
+    if not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    out = Path(out)
+    key = cfg.hash(seed)
+    if not force and is_built(out, cfg, seed):
+        return out
+    if out.exists() and not out.is_dir():
+        raise DatasetError(f"{out} exists and is not a directory")
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    n_scenes = cfg.train_scenes + cfg.test_scenes
+    jobs = [(cfg, seed, i) for i in range(n_scenes)]
+    workers = workers or min(os.cpu_count() or 1, n_scenes)
+    bar = tqdm(total=n_scenes * cfg.clips_per_scene, desc=f"building {cfg.name}", unit="clip", disable=not progress)
+    results = []
+    if workers > 1:
+        import multiprocessing as mp
+        with mp.get_context("fork").Pool(workers) as pool:
+            for r in pool.imap(build_scene, jobs):
+                results.append(r)
+                bar.update(len(r[1]))
+    else:
+        for j in jobs:
+            results.append(build_scene(j))
+            bar.update(len(results[-1][1]))
+    bar.close()
+    scenes = [dict(r[0], split="train" if r[0]["id"] < cfg.train_scenes else "test") for r in results]
+    files = {}
+    for split in SPLITS:
+        recs = [c for r in results for c in r[1] if (r[0]["id"] < cfg.train_scenes) == (split == "train")]
+        _atomic_write(out / f"{split}.pt", lambda p, recs=recs: torch.save(_to_tensors(recs), p))
+        files[f"{split}.pt"] = _sha256(out / f"{split}.pt")
+    _atomic_write(out / "scenes.json", lambda p: p.write_text(json.dumps(scenes)))
+    files["scenes.json"] = _sha256(out / "scenes.json")
+    build_seconds = time.perf_counter() - t0
+    _atomic_write(out / "build_info.json", lambda p: p.write_text(json.dumps(
+        dict(build_seconds=round(build_seconds, 3), workers=workers, built_at=time.strftime("%Y-%m-%dT%H:%M:%S")))))
+    manifest = dict(version=DATA_VERSION, config=cfg.to_dict(), seed=seed, config_hash=key,
+                    clips={s: sum(1 for r in results for _ in r[1] if (r[0]["id"] < cfg.train_scenes) == (s == "train"))
+                           for s in SPLITS},
+                    actions=list(ACTIONS), object_labels=list(OBJECT_LABELS), point_labels=list(POINT_LABELS),
+                    files=files)
+    _atomic_write(out / "manifest.json", lambda p: p.write_text(json.dumps(manifest, indent=1)))  # written last
+    return out
+
+
+class SyntheticDataset:
+    """A built dataset, loaded: ``ds.train`` / ``ds.test`` are dicts of tensors (see module doc)."""
+
+    def __init__(self, root: str | os.PathLike, verify: bool = False):
+        self.root = Path(root)
+        if not self.root.is_dir():
+            raise DatasetError(f"no dataset directory at {self.root}; build one with "
+                               f"`python -m data_synth build --out {self.root} --preset tiny`")
+        man_path = self.root / "manifest.json"
+        if not man_path.exists():
+            raise DatasetError(f"{self.root} has no manifest.json: not a dataset, or its build did not finish")
+        try:
+            self.manifest = json.loads(man_path.read_text())
+            files = self.manifest["files"]
+        except (ValueError, KeyError) as e:
+            raise DatasetError(f"{man_path} is corrupt ({e})") from None
+        if self.manifest.get("version") != DATA_VERSION:
+            raise DatasetError(f"{self.root} was built by data version {self.manifest.get('version')}, "
+                               f"this code reads version {DATA_VERSION}; rebuild it")
+        for f, digest in files.items():
+            p = self.root / f
+            if not p.exists():
+                raise DatasetError(f"{self.root} is incomplete: {f} is missing")
+            if verify and _sha256(p) != digest:
+                raise DatasetError(f"{p} does not match its checksum in the manifest (corrupt or modified)")
+        self.splits = {}
+        for split in SPLITS:
+            p = self.root / f"{split}.pt"
+            try:
+                self.splits[split] = torch.load(p, weights_only=True)
+            except Exception as e:  # torch raises many types for a damaged zip
+                raise DatasetError(f"{p} is corrupt and cannot be loaded ({type(e).__name__}: {e})") from None
+        try:
+            self._scenes = {d["id"]: d for d in json.loads((self.root / "scenes.json").read_text())}
+        except ValueError as e:
+            raise DatasetError(f"{self.root / 'scenes.json'} is corrupt ({e})") from None
+        self.build_info = json.loads((self.root / "build_info.json").read_text()) \
+            if (self.root / "build_info.json").exists() else {}
+        self._scene_cache = {}
+
+    train = property(lambda self: self.splits["train"])
+    test = property(lambda self: self.splits["test"])
+
+    @property
+    def frames(self) -> int:
+        return int(self.manifest["config"]["frames"])
+
+    def scene(self, scene_id: int) -> Scene:
+        if scene_id not in self._scenes:
+            raise KeyError(f"dataset has no scene {scene_id}")
+        if scene_id not in self._scene_cache:
+            self._scene_cache[scene_id] = Scene.from_dict(self._scenes[scene_id])
+        return self._scene_cache[scene_id]
+
+    def scene_ids(self, split: str) -> list:
+        return sorted(i for i, d in self._scenes.items() if d["split"] == split)
+
+    def clip(self, split: str, i: int) -> dict:
+        """One clip as a dict of tensors (no batch dimension), plus its labels as strings."""
+        d = self.splits[split]
+        n = len(d["action"])
+        if not 0 <= i < n:
+            raise IndexError(f"{split} has {n} clips, asked for clip {i}")
+        c = {k: v[i] for k, v in d.items()}
+        c["action_name"] = ACTIONS[int(c["action"])]
+        c["object_name"] = OBJECT_LABELS[int(c["object_label"])]
+        return c
+
+    def __len__(self):
+        return sum(len(d["action"]) for d in self.splits.values())
+
+
+def load(root, verify: bool = False) -> SyntheticDataset:
+    return SyntheticDataset(root, verify=verify)
+
+
+def default_cache_dir() -> Path:
+    return Path(os.environ.get("PURPOSER_LITE_CACHE", Path.home() / ".cache" / "purposer-lite"))
+
+
+def load_or_build(preset_name: str = "tiny", seed: int = 0, root: str | os.PathLike | None = None,
+                  progress: bool = True) -> SyntheticDataset:
+    """The dataset of a preset from the cache (``$PURPOSER_LITE_CACHE``), built on first use."""
+    cfg = preset(preset_name)
+    root = Path(root) if root is not None else default_cache_dir() / "data" / f"{cfg.name}-{cfg.hash(seed)}"
+    return load(build(root, cfg, seed, progress=progress))

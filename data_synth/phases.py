@@ -1,0 +1,190 @@
+"""The phases that actions are made of, as per-frame pose targets.
+
+Walking (from a gait), holding, blending between two poses, and the two
+static interaction poses: seated on a seat and lying on a bed. The seated and
+lying poses are *settled*: lowered or raised until the body surface is
+``CONTACT_GAP`` above the target object, so ground truth touches without
+penetrating.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from . import posing
+from .body_surface import surface_points
+from .locomotion import FPS, Feet, Gait, Style, minjerk, pelvis_from_feet
+from .posing import PoseTargets, ry, rz
+from .rotations import axis_angle_to_matrix, matrix_to_axis_angle
+from .scene import Scene
+from .skeleton import ANKLE_HEIGHT, JOINT_INDEX as JI, REST_OFFSETS, SHIN, THIGH
+
+CONTACT_GAP = 0.004     # the body rests this far above a seat or mattress (m)
+_OFF = REST_OFFSETS.double().numpy()
+
+
+# ---------------------------------------------------------------------------------------------
+# targets for each phase
+
+
+def arm_walk(gait: Gait, yaw, style: Style):
+    fwd = np.stack([np.cos(yaw), np.sin(yaw)], -1)
+    lead = ((gait.ankles[:, 0, :2] - gait.ankles[:, 1, :2]) * fwd).sum(-1) / max(style.step_length, 1e-3)
+    swing = style.arm_swing * np.clip(lead, -1.2, 1.2)
+    return np.stack([-swing, swing], -1)   # left arm forward when the right foot leads
+
+
+def walk_targets(gait: Gait, style: Style, rng) -> PoseTargets:
+    pos, yaw = pelvis_from_feet(gait, style)
+    T = len(gait)
+    speed = np.r_[0, np.linalg.norm(np.diff(pos[:, :2], axis=0), axis=1)] * FPS
+    lean = style.lean * np.clip(speed / 1.2, 0, 1)
+    fwd3 = np.stack([np.cos(yaw), np.sin(yaw), np.zeros(T)], -1)
+    arm_down = np.full((T, 2), rng.uniform(1.4, 1.5))
+    return PoseTargets(
+        root_pos=pos, root_rot=rz(yaw) @ ry(lean), ankles=gait.ankles.copy(),
+        foot_rot=rz(gait.foot_yaw), knee_pole=np.repeat(fwd3[:, None], 2, 1),
+        spine=np.stack([lean * 0.5, np.zeros(T), -0.5 * arm_walk(gait, yaw, style)[:, 0] * 0.3], -1),
+        arm_swing=arm_walk(gait, yaw, style), arm_down=arm_down,
+        elbow=np.full((T, 2), 0.25) + 0.3 * np.abs(arm_walk(gait, yaw, style)),
+        head_pitch=np.zeros(T),
+    )
+
+
+def cat(parts) -> PoseTargets:
+    return PoseTargets(*[np.concatenate([getattr(p, f) for p in parts], 0) for f in PoseTargets.__dataclass_fields__])
+
+
+def take(t: PoseTargets, idx) -> PoseTargets:
+    return PoseTargets(*[getattr(t, f)[idx] for f in PoseTargets.__dataclass_fields__])
+
+
+def hold(t: PoseTargets, n: int, at: int = -1) -> PoseTargets:
+    return take(t, np.full(n, at if at >= 0 else len(t.root_pos) + at))
+
+
+def blend(a: PoseTargets, b: PoseTargets, n: int, curves=None) -> PoseTargets:
+    """n frames from single-frame targets a to b (min-jerk), ``curves`` overriding per field."""
+    u = minjerk(np.arange(1, n + 1) / n)
+    curves = curves or {}
+    out = {}
+    for f in PoseTargets.__dataclass_fields__:
+        x0, x1 = getattr(a, f)[-1], getattr(b, f)[0]
+        w = curves.get(f, u).reshape((n,) + (1,) * np.ndim(x0))
+        out[f] = x0 + w * (x1 - x0)
+    # rotations: interpolate properly (yaw-pitch blend through slerp)
+    for f in ("root_rot", "foot_rot"):
+        out[f] = _slerp(getattr(a, f)[-1], getattr(b, f)[0], curves.get(f, u))
+    return PoseTargets(**out)
+
+
+def _slerp(R0, R1, w):
+    """Slerp between rotation matrices (…,3,3) for weights w (n,)."""
+    R0t, R1t = torch.tensor(R0), torch.tensor(R1)
+    rel = matrix_to_axis_angle(R0t.transpose(-1, -2) @ R1t)          # (..., 3)
+    wt = torch.tensor(w).reshape((-1,) + (1,) * rel.dim())
+    return (R0t @ axis_angle_to_matrix(wt * rel)).numpy()
+
+
+# ---------------------------------------------------------------------------------------------
+# seated and lying poses
+
+
+def seated(scene: Scene, obj, along: float, rng, lean=None) -> tuple[PoseTargets, bool]:
+    """Single-frame seated targets on ``obj`` at offset ``along`` (m) across the seat width."""
+    c, fwd, side, surf = obj.surface_world("seat")
+    front = surf.cx + surf.depth / 2
+    back = surf.cx - surf.depth / 2
+    x_local = max(back + 0.17, front + 0.11 - THIGH)
+    p = obj.to_world(np.array([x_local, surf.cy + along, 0.0]))
+    yaw = obj.yaw
+    lean = rng.uniform(-0.02, 0.12) if lean is None else lean
+    root_rot = rz(yaw) @ ry(lean)
+    z = surf.top + 0.2
+    splay = rng.uniform(0.0, 0.06)
+    for it in range(4):
+        pos = np.array([p[0], p[1], z])
+        ankles, poles = [], []
+        feet_on_floor = True
+        for s, sign in (("left", 1), ("right", -1)):
+            hip = pos + root_rot @ _OFF[JI[f"{s}_hip"]]
+            kd = rz(yaw + sign * splay) @ np.array([1.0, 0, 0])
+            knee = hip + THIGH * kd
+            h = knee[2] - ANKLE_HEIGHT
+            if h < SHIN:
+                phi = np.arccos(h / SHIN)
+                ankle = knee + SHIN * np.array([np.sin(phi) * kd[0], np.sin(phi) * kd[1], -np.cos(phi)])
+            else:
+                ankle, feet_on_floor = knee - np.array([0, 0, SHIN]), False
+            ankles.append(ankle)
+            poles.append(kd)
+        t = PoseTargets(
+            root_pos=pos[None], root_rot=root_rot[None], ankles=np.array(ankles)[None],
+            foot_rot=rz(np.array([yaw, yaw]))[None], knee_pole=np.array(poles)[None],
+            spine=np.array([[0.05, 0.0, 0.0]]), arm_swing=np.array([[0.55, 0.55]]),
+            arm_down=np.array([[1.2, 1.2]]), elbow=np.array([[1.0, 1.0]]), head_pitch=np.array([0.0]),
+        )
+        dz = CONTACT_GAP - min_sdf(scene, t, [obj.id]) if it < 3 else 0.0
+        if abs(dz) < 2e-4:
+            break
+        z += dz
+    return t, feet_on_floor
+
+
+def lying(scene: Scene, obj, along: float, head: int, rng) -> PoseTargets:
+    c, fwd, side, surf = obj.surface_world("bed")
+    p = obj.to_world(np.array([surf.cx, surf.cy + along, 0.0]))
+    a = head * side                                     # unit 2D, towards the head end
+    R = np.zeros((3, 3))
+    R[:, 0] = (0, 0, 1)                                 # body forward -> up (lying on the back)
+    R[:, 2] = (a[0], a[1], 0)                           # body up -> towards the head end
+    R[:, 1] = np.cross(R[:, 2], R[:, 0])
+    z = surf.top + 0.2
+    arm = 1.5 + rng.uniform(-0.03, 0.03)
+    for it in range(6):
+        pos = np.array([p[0], p[1], z])
+        ankles = []
+        for s in ("left", "right"):
+            hip = pos + R @ _OFF[JI[f"{s}_hip"]]
+            ankles.append(hip + R @ np.array([0, 0, -(THIGH + SHIN) * 0.995]))
+        t = PoseTargets(
+            root_pos=pos[None], root_rot=R[None], ankles=np.array(ankles)[None],
+            foot_rot=np.stack([R, R])[None], knee_pole=np.stack([R[:, 0], R[:, 0]])[None],
+            spine=np.array([[0.0, 0.0, 0.0]]), arm_swing=np.array([[0.0, 0.0]]),
+            arm_down=np.array([[arm, arm]]), elbow=np.array([[0.1, 0.1]]),
+            head_pitch=np.array([0.2]),
+        )
+        dz = CONTACT_GAP - min_sdf(scene, t, [obj.id]) if it < 5 else 0.0
+        if abs(dz) < 2e-4:
+            break
+        z += dz
+    return t
+
+
+def min_sdf(scene: Scene, t: PoseTargets, ids=None) -> float:
+    posed = posing.pose(t)
+    return float(scene.sdf(surface_points(posed["joints"], posed["grot"]), ids).min())
+
+
+def feet_of(t: PoseTargets) -> Feet:
+    yaw = np.arctan2(t.foot_rot[-1, :, 1, 0], t.foot_rot[-1, :, 0, 0])
+    return Feet(t.ankles[-1, :, :2].copy(), yaw)
+
+
+def lift_clear(scene: Scene, t: PoseTargets, ids=None, gap: float = CONTACT_GAP) -> PoseTargets:
+    """Raise frames rigidly (root and ankles) where a body point would come closer than ``gap``
+    to the furniture ``ids`` (default: all)."""
+    posed = posing.pose(t)
+    d = scene.sdf(surface_points(posed["joints"], posed["grot"]), ids).min(dim=-1).values.numpy()
+    lift = np.clip(gap - d, 0, None)
+    for _ in range(3):
+        if lift.max() <= 1e-4:
+            break
+        t.root_pos = t.root_pos.copy()
+        t.root_pos[:, 2] += lift
+        t.ankles = t.ankles.copy()
+        t.ankles[:, :, 2] += lift[:, None]
+        posed = posing.pose(t)
+        d = scene.sdf(surface_points(posed["joints"], posed["grot"]), ids).min(dim=-1).values.numpy()
+        lift = np.clip(gap - d, 0, None)
+    return t

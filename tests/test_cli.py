@@ -1,0 +1,42 @@
+import json
+import subprocess
+import sys
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "data_synth", *args], capture_output=True, text=True, timeout=300)
+
+
+def test_build_and_stats_json(tmp_path):
+    out = tmp_path / "d"
+    r = run("build", "--out", str(out), "--preset", "debug", "--seed", "0", "--workers", "1")
+    assert r.returncode == 0, r.stderr
+    assert "50 clips" in r.stdout
+    r2 = run("build", "--out", str(out), "--preset", "debug", "--seed", "0")
+    assert "reused" in r2.stdout
+    s = run("stats", str(out), "--json")
+    assert s.returncode == 0, s.stderr
+    stats = json.loads(s.stdout)
+    for key in ("clips", "train_scenes", "test_scenes", "clips_per_action", "gt_noncollision", "gt_contact_002",
+                "foot_skate", "build_seconds"):
+        assert key in stats
+    assert stats["clips"] == 50
+
+
+def test_bad_input_exits_nonzero_without_traceback(tmp_path):
+    cases = [
+        (("build", "--out", str(tmp_path / "x"), "--preset", "huge"), "invalid choice: 'huge'"),
+        (("build", "--out", str(tmp_path / "x"), "--seed", "-1"), "--seed must be >= 0"),
+        (("stats", str(tmp_path / "missing"), "--json"), "no dataset directory"),
+        (("stats", str(tmp_path), "--json"), "no manifest.json"),
+        (("explode",), "invalid choice"),
+    ]
+    for args, msg in cases:
+        r = run(*args)
+        assert r.returncode != 0
+        assert msg in r.stderr
+        assert "Traceback" not in r.stderr
+    f = tmp_path / "afile"
+    f.write_text("x")
+    r = run("build", "--out", str(f), "--preset", "debug")
+    assert r.returncode != 0 and "Traceback" not in r.stderr and "not a directory" in r.stderr
