@@ -10,6 +10,7 @@ dependencies:
   - numpy>=1.24
   - scipy>=1.10
   - trimesh>=4.0
+  - rtree>=1.0
   - matplotlib>=3.7
   - pillow>=9.0
   - tqdm>=4.60
