@@ -100,8 +100,9 @@ def rot6d_to_matrix(d6: torch.Tensor) -> torch.Tensor:
     """
     _check_last(d6, (6,), "6D rotation")
     a1, a2 = d6[..., :3], d6[..., 3:]
-    b1 = torch.nn.functional.normalize(a1, dim=-1)
-    b2 = torch.nn.functional.normalize(a2 - (b1 * a2).sum(-1, keepdim=True) * b1, dim=-1)
+    b1 = a1 * torch.rsqrt((a1 * a1).sum(-1, keepdim=True).clamp_min(1e-12))
+    a2 = a2 - (b1 * a2).sum(-1, keepdim=True) * b1
+    b2 = a2 * torch.rsqrt((a2 * a2).sum(-1, keepdim=True).clamp_min(1e-12))
     b3 = torch.cross(b1, b2, dim=-1)
     return torch.stack([b1, b2, b3], dim=-1)
 

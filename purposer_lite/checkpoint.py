@@ -1,0 +1,75 @@
+"""Checkpoints that carry their config, written atomically, read with ``weights_only=True``.
+
+A checkpoint is a plain dict of tensors and primitive types::
+
+    {"kind": "vq", "format": 1, "config": {...}, "state_dict": {...}, "meta": {...}}
+
+so ``torch.load(path, weights_only=True)`` reads it without unpickling code, and the
+model is rebuilt from ``config`` alone (nanoGPT's ``model_args`` habit).
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+import torch
+
+FORMAT = 1
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint that is missing, corrupt, of another kind, or from another config."""
+
+
+def save_checkpoint(path, kind: str, config: dict, model: torch.nn.Module, meta: dict | None = None) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    blob = {"kind": kind, "format": FORMAT, "config": dict(config),
+            "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()}, "meta": dict(meta or {})}
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    torch.save(blob, tmp)
+    os.replace(tmp, path)     # atomic: a reader sees the old file or the new one, never half of one
+    return path
+
+
+def load_checkpoint(path, kind: str, config: dict | None = None) -> dict:
+    """Read and check a checkpoint. ``config``, if given, must equal the stored one."""
+    path = Path(path)
+    if not path.exists():
+        raise CheckpointError(f"no checkpoint at {path}")
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # a damaged zip raises many different types
+        raise CheckpointError(f"{path} is not a readable checkpoint ({type(e).__name__}: {e})") from None
+    if not isinstance(blob, dict) or "kind" not in blob or "state_dict" not in blob:
+        raise CheckpointError(f"{path} is not a purposer-lite checkpoint")
+    if blob["kind"] != kind:
+        raise CheckpointError(f"{path} holds a {blob['kind']!r} model, expected {kind!r}")
+    if blob.get("format") != FORMAT:
+        raise CheckpointError(f"{path} has format {blob.get('format')}, this code reads format {FORMAT}")
+    if config is not None and dict(blob["config"]) != dict(config):
+        diff = {k: (blob["config"].get(k), config.get(k)) for k in set(blob["config"]) | set(config)
+                if blob["config"].get(k) != config.get(k)}
+        raise CheckpointError(f"{path} was trained with another config; differences (stored, wanted): {diff}")
+    return blob
+
+
+def load_state(model: torch.nn.Module, blob: dict, path="checkpoint") -> torch.nn.Module:
+    try:
+        model.load_state_dict(blob["state_dict"])
+    except RuntimeError as e:
+        raise CheckpointError(f"{path} does not fit this model: {str(e).splitlines()[0]}") from None
+    return model
+
+
+def config_key(*parts) -> str:
+    """A short stable hash of JSON-able parts (configs, data hashes, training settings)."""
+    return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def cache_dir() -> Path:
+    from data_synth.dataset import default_cache_dir
+
+    return default_cache_dir() / "models"

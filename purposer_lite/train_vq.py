@@ -1,0 +1,132 @@
+"""Training and evaluation of the motion auto-encoder: a plain loop with one hook.
+
+Loss = feature MSE (normalised 6D rotations, root height and velocity)
+     + w_pos * L1 of the integrated root translation (metres)
+     + w_pos * L1 of the FK joint positions (metres)
+     + the quantizer's codebook + beta * commitment terms.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+
+import torch
+from tqdm.auto import tqdm
+
+from .autoencoder import MotionVQ, VQConfig
+from .checkpoint import CheckpointError, cache_dir, config_key, load_checkpoint, load_state, save_checkpoint
+from .features import features_to_motion, motion_joints, motion_to_features
+from .quantizer import ProductQuantizer
+
+
+@dataclass(frozen=True)
+class VQTrainConfig:
+    steps: int = 1300           # about 100 s on 2 CPU cores with the tiny preset
+    batch_size: int = 32
+    lr: float = 3e-3
+    w_pos: float = 20.0
+    reset_every: int = 50       # dead-code reset period (steps); 0 disables
+    seed: int = 0
+
+
+def default_device() -> torch.device:
+    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def vq_losses(model: MotionVQ, x, root, joints, w_pos: float):
+    x_hat, idx, vq = model(x)
+    root_hat, rot_hat = features_to_motion(model.normalizer.inverse(x_hat))
+    joints_hat = motion_joints(root_hat, rot_hat)
+    rec = torch.mean((x_hat - x) ** 2)
+    pos = torch.mean(torch.abs(root_hat - root)) + torch.mean(torch.abs(joints_hat - joints))
+    return dict(loss=rec + w_pos * pos + vq, rec=rec, pos=pos, vq=vq), idx
+
+
+def train_vq(model: MotionVQ, split: dict, cfg: VQTrainConfig = VQTrainConfig(), device=None, on_step=None,
+             progress: bool = True) -> dict:
+    """Train ``model`` on a dataset split (``ds.train``). Returns a summary dict.
+
+    ``on_step(step, losses)`` is called after every step (a notebook draws a live curve with it).
+    The normaliser is fitted on this split first.
+    """
+    device = torch.device(device) if device is not None else default_device()
+    torch.manual_seed(cfg.seed)
+    feats = motion_to_features(split["root"], split["rot6d"])
+    model.normalizer.fit(feats)
+    model.to(device).train()
+    x_all, root_all, joints_all = model.normalizer(feats.to(device)), split["root"].to(device), split["joints"].to(device)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=0.0)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=cfg.steps, pct_start=0.1)
+    g = torch.Generator().manual_seed(cfg.seed)
+    t0, resets, hist = time.perf_counter(), 0, []
+    bar = tqdm(range(cfg.steps), desc="auto-encoder", disable=not progress)
+    for step in bar:
+        b = torch.randint(len(x_all), (cfg.batch_size,), generator=g).to(device)
+        losses, _ = vq_losses(model, x_all[b], root_all[b], joints_all[b], cfg.w_pos)
+        opt.zero_grad(set_to_none=True)
+        losses["loss"].backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        opt.step()
+        sched.step()
+        if cfg.reset_every and (step + 1) % cfg.reset_every == 0 and step < 0.9 * cfg.steps:
+            resets += model.quantizer.reset_dead_codes()
+        vals = {k: float(v.detach()) for k, v in losses.items()}
+        hist.append(vals["loss"])
+        if step % 20 == 0:
+            bar.set_postfix(loss=f"{vals['loss']:.3f}", pos_cm=f"{vals['pos'] * 100:.2f}")
+        if on_step is not None:
+            on_step(step, vals)
+    model.eval()
+    return dict(train_seconds=time.perf_counter() - t0, steps=cfg.steps, dead_code_resets=resets,
+                final_loss=hist[-1] if hist else float("nan"))
+
+
+@torch.no_grad()
+def evaluate_vq(model: MotionVQ, split: dict, batch_size: int = 256) -> dict:
+    """Reconstruction errors (cm) and codebook statistics on a split."""
+    model.eval()
+    dev = next(model.parameters()).device
+    err_j, err_r, n, all_idx = 0.0, 0.0, 0, []
+    for s in range(0, len(split["root"]), batch_size):
+        root, rot6d, joints = (split[k][s:s + batch_size].to(dev) for k in ("root", "rot6d", "joints"))
+        x = model.features(root, rot6d)
+        x_hat, idx, _ = model(x)
+        root_hat, rot_hat = features_to_motion(model.normalizer.inverse(x_hat))
+        j_hat = motion_joints(root_hat, rot_hat)
+        err_j += float((j_hat - joints).norm(dim=-1).mean(dim=(1, 2)).sum())
+        err_r += float((root_hat - root).norm(dim=-1).mean(dim=1).sum())
+        n += len(root)
+        all_idx.append(idx.cpu())
+    idx = torch.cat(all_idx)
+    K = model.cfg.codes
+    return dict(mpjpe_cm=100 * err_j / n, root_err_cm=100 * err_r / n,
+                perplexity_per_book=ProductQuantizer.perplexity(idx, K).tolist(),
+                codes_used_frac=ProductQuantizer.usage_fraction(idx, K).tolist())
+
+
+def load_vq(path, config: VQConfig | None = None) -> MotionVQ:
+    """Rebuild an auto-encoder from its checkpoint alone (or check it against ``config``)."""
+    blob = load_checkpoint(path, "vq", None if config is None else config.to_dict())
+    try:
+        cfg = VQConfig(**blob["config"])
+    except TypeError as e:
+        raise CheckpointError(f"{path} has an unknown vq config: {e}") from None
+    return load_state(MotionVQ(cfg), blob, path)
+
+
+def pretrained_vq(ds, cfg: VQConfig = VQConfig(), train: VQTrainConfig = VQTrainConfig(), device=None,
+                  on_step=None, progress: bool = True, retrain: bool = False):
+    """The auto-encoder for ``ds`` trained with ``train``, from the cache if one was trained before.
+
+    The cache key covers the model config, the training config and the dataset's config hash,
+    so any change retrains. Returns ``(model, info)``.
+    """
+    key = config_key(cfg.to_dict(), asdict(train), ds.manifest["config_hash"])
+    path = cache_dir() / f"vq-{key}.pt"
+    if path.exists() and not retrain:
+        model = load_vq(path, cfg)
+        return model.to(device or default_device()).eval(), dict(load_checkpoint(path, "vq")["meta"], cached=True, path=str(path))
+    model = MotionVQ(cfg)
+    info = train_vq(model, ds.train, train, device=device, on_step=on_step, progress=progress)
+    save_checkpoint(path, "vq", cfg.to_dict(), model, meta=dict(info, data=ds.manifest["config_hash"]))
+    return model, dict(info, cached=False, path=str(path))

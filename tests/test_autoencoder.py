@@ -1,0 +1,150 @@
+import math
+
+import pytest
+import torch
+
+from purposer_lite.autoencoder import MotionVQ, VQConfig
+from purposer_lite.checkpoint import CheckpointError, save_checkpoint
+from purposer_lite.features import FEATURE_DIM, Normalizer, features_to_motion, motion_to_features
+from purposer_lite.quantizer import ProductQuantizer
+from purposer_lite.train_vq import VQTrainConfig, evaluate_vq, load_vq, train_vq
+
+SMALL = VQConfig(width=48, blocks=1, groups=4, codes=16, code_dim=4)
+
+
+def motion(debug_dataset, n=4, frames=64):
+    d = debug_dataset.train
+    return d["root"][:n, :frames], d["rot6d"][:n, :frames]
+
+
+def test_features_round_trip(debug_dataset):
+    root, rot = motion(debug_dataset)
+    f = motion_to_features(root, rot)
+    assert f.shape == (4, 64, FEATURE_DIM)
+    r2, q2 = features_to_motion(f)
+    assert torch.allclose(r2, root, atol=1e-5) and torch.equal(q2, rot)
+    n = Normalizer().fit(f)
+    assert torch.allclose(n.inverse(n(f)), f, atol=1e-5)
+    assert (n.std > 0).all()   # constant dimensions get std 1, not 0
+
+
+def test_encode_decode_shapes(debug_dataset):
+    m = MotionVQ(SMALL).eval()
+    root, rot = motion(debug_dataset)
+    idx = m.encode(root, rot)
+    assert idx.shape == (4, 32, SMALL.groups) and idx.dtype == torch.long
+    assert 0 <= int(idx.min()) and int(idx.max()) < SMALL.codes
+    r, q = m.decode(idx)
+    assert r.shape == (4, 64, 3) and q.shape == (4, 64, 22, 6)
+    assert m.factor(64, 32) == 2
+    for T in (2, 6, 30):
+        assert m.encode(root[:, :T], rot[:, :T]).shape[1] == T // 2
+
+
+def test_encoder_is_causal(debug_dataset):
+    """Perturb frames from 2k on: latent steps before k must not change, bit for bit."""
+    torch.manual_seed(0)
+    m = MotionVQ(VQConfig()).eval()
+    root, rot = motion(debug_dataset)
+    x = m.features(root, rot)
+    z = m.encoder(x)
+    idx = m.quantizer.nearest(z)
+    for k in (1, 7, 20, 31):
+        x2 = x.clone()
+        x2[:, 2 * k:] += torch.randn_like(x2[:, 2 * k:]) * 3.0
+        z2 = m.encoder(x2)
+        assert torch.equal(z2[:, :k], z[:, :k])
+        assert torch.equal(m.quantizer.nearest(z2)[:, :k], idx[:, :k])
+        assert not torch.equal(z2[:, k:], z[:, k:])   # ...while later steps do see the change
+
+
+def test_quantizer_nearest_straight_through_and_stats():
+    torch.manual_seed(0)
+    q = ProductQuantizer(groups=3, codes=10, dim=4)
+    z = torch.randn(2, 5, 12, requires_grad=True)
+    zq, idx, loss = q(z)
+    brute = torch.stack([((z.detach().unflatten(-1, (3, 4))[..., g, None, :] - q.codebooks[g]) ** 2).sum(-1).argmin(-1)
+                         for g in range(3)], -1)
+    assert torch.equal(idx, brute)
+    assert torch.allclose(zq, q.lookup(idx), atol=1e-6)
+    zq.sum().backward()
+    assert torch.allclose(z.grad, torch.ones_like(z))      # straight-through: identity gradient
+    assert loss.item() > 0
+    uniform = torch.arange(10).repeat(3, 1).T               # every code once in every book
+    assert torch.allclose(ProductQuantizer.perplexity(uniform, 10), torch.full((3,), 10.0))
+    assert torch.allclose(ProductQuantizer.perplexity(torch.zeros(7, 3, dtype=torch.long), 10), torch.ones(3))
+    assert torch.allclose(ProductQuantizer.usage_fraction(torch.zeros(7, 3, dtype=torch.long), 10), torch.full((3,), 0.1))
+
+
+def test_dead_codes_are_reset():
+    torch.manual_seed(0)
+    q = ProductQuantizer(groups=1, codes=8, dim=2).train()
+    z = torch.randn(1, 64, 2) * 0.01 + 5.0                 # far from every code: one code wins everything
+    for _ in range(5):
+        q(z)
+    before = q.codebooks.detach().clone()
+    n = q.reset_dead_codes()
+    assert n == 7
+    moved = (q.codebooks.detach() - before).norm(dim=-1)[0] > 0
+    assert int(moved.sum()) == 7
+    assert float(q.codebooks.detach()[0, moved].mean()) > 4         # moved next to the encoder outputs
+
+
+def test_one_batch_overfit(debug_dataset):
+    torch.manual_seed(0)
+    d = {k: debug_dataset.train[k][:4, :32] for k in ("root", "rot6d", "joints")}
+    m = MotionVQ(SMALL)
+    losses = []
+    train_vq(m, d, VQTrainConfig(steps=400, batch_size=4, lr=3e-3, reset_every=25), progress=False,
+             on_step=lambda s, l: losses.append(l["pos"]))
+    assert losses[-1] < 0.2 * losses[0]
+    ev = evaluate_vq(m, d)
+    assert ev["mpjpe_cm"] < 4.0
+
+
+@pytest.mark.parametrize("make,msg", [
+    (lambda r, q: (r[..., :2], q), "root translation must be"),
+    (lambda r, q: (r, q[..., :5]), "rotations must be"),
+    (lambda r, q: (r.masked_fill(torch.rand_like(r) < 0.1, math.nan), q), "NaN or inf"),
+    (lambda r, q: (r, q.masked_fill(torch.rand_like(q) < 0.1, math.inf)), "NaN or inf"),
+    (lambda r, q: (r[:, :1], q[:, :1]), "multiple of 2 frames"),
+    (lambda r, q: (r[:, :7], q[:, :7]), "multiple of 2 frames"),
+])
+def test_bad_motion_input(debug_dataset, make, msg):
+    m = MotionVQ(SMALL)
+    root, rot = motion(debug_dataset)
+    with pytest.raises(ValueError, match=msg):
+        m.encode(*make(root, rot))
+
+
+def test_bad_feature_input():
+    m = MotionVQ(SMALL)
+    with pytest.raises(ValueError, match=f"features must be \\(B, T, {FEATURE_DIM}\\)"):
+        m(torch.zeros(2, 8, 100))
+    with pytest.raises(ValueError, match="shorter than one latent step"):
+        m(torch.zeros(2, 1, FEATURE_DIM))
+    with pytest.raises(ValueError, match="NaN"):
+        m(torch.full((2, 8, FEATURE_DIM), math.nan))
+    with pytest.raises(ValueError, match="indices must be in"):
+        m.decode(torch.full((1, 4, SMALL.groups), SMALL.codes))
+
+
+def test_checkpoint_round_trip_and_mismatch(tmp_path, debug_dataset):
+    torch.manual_seed(0)
+    m = MotionVQ(SMALL).eval()
+    m.normalizer.fit(motion_to_features(*motion(debug_dataset)))
+    path = save_checkpoint(tmp_path / "vq.pt", "vq", SMALL.to_dict(), m)
+    assert not list(tmp_path.glob("*.tmp*"))
+    again = load_vq(path)
+    root, rot = motion(debug_dataset)
+    assert torch.equal(again.encode(root, rot), m.encode(root, rot))
+    with pytest.raises(CheckpointError, match="another config.*groups"):
+        load_vq(path, VQConfig())
+    save_checkpoint(tmp_path / "gpt.pt", "gpt", {}, m)
+    with pytest.raises(CheckpointError, match="holds a 'gpt' model"):
+        load_vq(tmp_path / "gpt.pt")
+    (tmp_path / "bad.pt").write_bytes(b"garbage")
+    with pytest.raises(CheckpointError, match="not a readable checkpoint"):
+        load_vq(tmp_path / "bad.pt")
+    with pytest.raises(CheckpointError, match="no checkpoint"):
+        load_vq(tmp_path / "missing.pt")
