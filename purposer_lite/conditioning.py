@@ -1,0 +1,133 @@
+"""The context Purposer conditions on (Sec. 3.3) and how each piece is embedded.
+
+``Conditions`` holds a batch of context, all in the clip's canonical frame:
+
+- ``points (B, N, 3)`` + ``point_labels (B, N)``: the scene, embedded by a PointNet [37]
+  and a linear layer, ``c_s = W_s PointNet(S)``;
+- ``action (B,)``: an action label, ``c_a`` = an embedding;
+- ``path (B, T', 2)``: the 2D root path, one point per latent step, ``c_p = (W_p (x_t, y_t))_t`` (Eq. 6);
+- ``target (B, T', J*3)`` + ``target_mask (B, T')``: target poses (joint positions) at
+  chosen latent steps, ``c_f = (W_f p_t)_{t in T}`` (Eq. 7); we use the last step;
+- ``goal (B, 2)``: a target root position XY (Table 1's "XY" instead of a full pose).
+
+How each signal enters the GPT (prompt token, feature added to every token, or the
+future stream) is chosen by ``GPTConfig`` (``gpt.py``).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+
+import torch
+from torch import nn
+
+from data_synth.actions import ACTIONS
+from data_synth.scene import POINT_LABELS
+from data_synth.skeleton import NUM_JOINTS
+
+TARGET_DIM = NUM_JOINTS * 3
+
+
+@dataclass
+class Conditions:
+    points: torch.Tensor | None = None        # (B, N, 3)
+    point_labels: torch.Tensor | None = None  # (B, N) int
+    action: torch.Tensor | None = None        # (B,) int
+    path: torch.Tensor | None = None          # (B, T', 2)
+    target: torch.Tensor | None = None        # (B, T', J*3)
+    target_mask: torch.Tensor | None = None   # (B, T') bool
+    goal: torch.Tensor | None = None          # (B, 2)
+
+    def to(self, device):
+        return Conditions(**{f.name: (None if getattr(self, f.name) is None else getattr(self, f.name).to(device))
+                             for f in fields(self)})
+
+    def index(self, idx):
+        return Conditions(**{f.name: (None if getattr(self, f.name) is None else getattr(self, f.name)[idx])
+                             for f in fields(self)})
+
+    def repeat(self, k: int):
+        """Each batch element k times in a row (for K samples with the same inputs)."""
+        return Conditions(**{f.name: (None if getattr(self, f.name) is None
+                                      else getattr(self, f.name).repeat_interleave(k, dim=0)) for f in fields(self)})
+
+    def batch_size(self):
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if v is not None:
+                return v.shape[0]
+        return None
+
+    def validate(self, steps: int, room_radius: float = 20.0) -> None:
+        """Clear errors for malformed context (shapes, NaN, unknown labels, absurd coordinates)."""
+        B = self.batch_size()
+
+        def need(name, shape, x):
+            if x is None:
+                return
+            if tuple(x.shape) != tuple(shape):
+                raise ValueError(f"{name} must have shape {tuple(shape)}, got {tuple(x.shape)}")
+            if x.is_floating_point() and not torch.isfinite(x).all():
+                raise ValueError(f"{name} contains NaN or inf values")
+
+        if self.points is not None:
+            if self.points.dim() != 3 or self.points.shape[-1] != 3:
+                raise ValueError(f"points must be (B, N, 3), got {tuple(self.points.shape)}")
+            need("points", (B, self.points.shape[1], 3), self.points)
+            need("point_labels", (B, self.points.shape[1]), self.point_labels)
+            if self.point_labels is not None and (self.point_labels.min() < 0 or self.point_labels.max() >= len(POINT_LABELS)):
+                raise ValueError(f"point_labels must be in [0, {len(POINT_LABELS)})")
+        if self.action is not None:
+            need("action", (B,), self.action)
+            if self.action.min() < 0 or self.action.max() >= len(ACTIONS):
+                raise ValueError(f"unknown action index {int(self.action.max())}; actions are {list(ACTIONS)}")
+        need("path", (B, steps, 2), self.path)
+        if self.path is not None and self.path.abs().max() > room_radius:
+            raise ValueError(f"path goes {float(self.path.abs().max()):.1f} m from the clip origin, "
+                             f"beyond {room_radius} m: outside any room")
+        need("target", (B, steps, TARGET_DIM), self.target)
+        need("target_mask", (B, steps), self.target_mask)
+        if (self.target is None) != (self.target_mask is None):
+            raise ValueError("target and target_mask go together")
+        need("goal", (B, 2), self.goal)
+
+
+def conditions_from_split(split: dict, steps: int, idx=None, factor: int = 2) -> Conditions:
+    """Training-time context of dataset clips: the ground-truth path, final pose and position.
+
+    The path is the root XY at the last frame of each latent step; the target is the
+    final frame's joints, placed at the last step (Sec. 3.3: "we chose the last pose").
+    """
+    sel = slice(None) if idx is None else idx
+    root, joints = split["root"][sel], split["joints"][sel]
+    B, T = root.shape[:2]
+    if T != steps * factor:
+        raise ValueError(f"{T} frames do not make {steps} latent steps of {factor} frames")
+    path = root[:, factor - 1::factor, :2]                                   # (B, T', 2)
+    target = torch.zeros(B, steps, TARGET_DIM)
+    target[:, -1] = joints[:, -1].flatten(-2)
+    mask = torch.zeros(B, steps, dtype=torch.bool)
+    mask[:, -1] = True
+    return Conditions(points=split["points"][sel], point_labels=split["point_labels"][sel].long(),
+                      action=split["action"][sel], path=path, target=target, target_mask=mask,
+                      goal=root[:, -1, :2])
+
+
+class PointNet(nn.Module):
+    """PointNet [37]: a shared per-point MLP, then a max over points (order-invariant)."""
+
+    def __init__(self, width: int, out: int):
+        super().__init__()
+        n_in = 3 + len(POINT_LABELS)
+        self.mlp = nn.Sequential(nn.Linear(n_in, width), nn.GELU(), nn.Linear(width, width), nn.GELU(),
+                                 nn.Linear(width, 2 * width))
+        self.proj = nn.Linear(2 * width, out)        # W_s
+
+    def forward(self, points, labels):               # (B, N, 3), (B, N) -> (B, out)
+        onehot = torch.nn.functional.one_hot(labels.long(), len(POINT_LABELS)).to(points)
+        h = self.mlp(torch.cat([points, onehot], -1))  # (B, N, 2w)
+        return self.proj(h.max(dim=1).values)
+
+
+def drop(cond: Conditions, **names) -> Conditions:
+    """A copy with some signals removed, e.g. ``drop(c, path=True)``."""
+    return replace(cond, **{k: None for k, v in names.items() if v})

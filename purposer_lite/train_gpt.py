@@ -1,0 +1,94 @@
+"""Training the GPT on the auto-encoder's indices: a plain loop with one hook, and a cache."""
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+
+import torch
+from tqdm.auto import tqdm
+
+from .autoencoder import MotionVQ
+from .checkpoint import CheckpointError, cache_dir, config_key, load_checkpoint, load_state, save_checkpoint
+from .conditioning import conditions_from_split
+from .gpt import GPTConfig, PurposerGPT
+from .train_vq import default_device
+
+
+@dataclass(frozen=True)
+class GPTTrainConfig:
+    steps: int = 2000           # about 2 minutes on 2 CPU cores with the tiny preset
+    batch_size: int = 32
+    lr: float = 2e-3
+    weight_decay: float = 0.01
+    seed: int = 0
+
+
+@torch.no_grad()
+def encode_split(vq: MotionVQ, split: dict, batch_size: int = 256) -> torch.Tensor:
+    """All clips of a split as indices ``(N, T', G)``."""
+    dev = next(vq.parameters()).device
+    out = [vq.encode(split["root"][s:s + batch_size].to(dev), split["rot6d"][s:s + batch_size].to(dev)).cpu()
+           for s in range(0, len(split["root"]), batch_size)]
+    return torch.cat(out)
+
+
+def gpt_config_for(vq: MotionVQ, frames: int, base: GPTConfig) -> GPTConfig:
+    """Fill the GPT's G, K and T' from the auto-encoder and the clip length."""
+    from dataclasses import replace
+
+    return replace(base, groups=vq.cfg.groups, codes=vq.cfg.codes, steps=frames // vq.cfg.downsample)
+
+
+def train_gpt(model: PurposerGPT, idx: torch.Tensor, split: dict, cfg: GPTTrainConfig = GPTTrainConfig(),
+              device=None, on_step=None, progress: bool = True, desc: str = "GPT") -> dict:
+    device = torch.device(device) if device is not None else default_device()
+    torch.manual_seed(cfg.seed)
+    model.to(device).train()
+    cond_all = conditions_from_split(split, idx.shape[1])
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, betas=(0.9, 0.95))
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=cfg.steps, pct_start=0.05)
+    g = torch.Generator().manual_seed(cfg.seed)
+    t0, last = time.perf_counter(), float("nan")
+    bar = tqdm(range(cfg.steps), desc=desc, disable=not progress)
+    for step in bar:
+        b = torch.randint(len(idx), (cfg.batch_size,), generator=g)
+        loss = model.nll(idx[b].to(device), cond_all.index(b).to(device))
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        opt.step()
+        sched.step()
+        last = float(loss.detach())
+        if step % 20 == 0:
+            bar.set_postfix(nll=f"{last:.3f}")
+        if on_step is not None:
+            on_step(step, {"nll": last})
+    model.eval()
+    return dict(train_seconds=time.perf_counter() - t0, steps=cfg.steps, final_nll=last)
+
+
+def load_gpt(path, config: GPTConfig | None = None) -> PurposerGPT:
+    blob = load_checkpoint(path, "gpt", None if config is None else config.to_dict())
+    try:
+        cfg = GPTConfig(**blob["config"])
+    except (TypeError, ValueError) as e:
+        raise CheckpointError(f"{path} has an unknown gpt config: {e}") from None
+    return load_state(PurposerGPT(cfg), blob, path)
+
+
+def pretrained_gpt(ds, vq: MotionVQ, vq_path: str, cfg: GPTConfig, train: GPTTrainConfig = GPTTrainConfig(),
+                   idx: torch.Tensor | None = None, device=None, on_step=None, progress: bool = True,
+                   retrain: bool = False, desc: str = "GPT"):
+    """A GPT trained on ``ds`` (indices from ``vq``), from the cache when one was trained before."""
+    cfg = gpt_config_for(vq, ds.frames, cfg)
+    key = config_key(cfg.to_dict(), asdict(train), ds.manifest["config_hash"], str(vq_path))
+    path = cache_dir() / f"gpt-{key}.pt"
+    device = device or default_device()
+    if path.exists() and not retrain:
+        model = load_gpt(path, cfg).to(device).eval()
+        return model, dict(load_checkpoint(path, "gpt")["meta"], cached=True, path=str(path))
+    idx = encode_split(vq, ds.train) if idx is None else idx
+    model = PurposerGPT(cfg)
+    info = train_gpt(model, idx, ds.train, train, device=device, on_step=on_step, progress=progress, desc=desc)
+    save_checkpoint(path, "gpt", cfg.to_dict(), model, meta=dict(info, vq=str(vq_path)))
+    return model, dict(info, cached=False, path=str(path))

@@ -1,0 +1,165 @@
+import math
+from dataclasses import replace
+
+import pytest
+import torch
+
+from purposer_lite.conditioning import TARGET_DIM, Conditions, conditions_from_split
+from purposer_lite.gpt import GPTConfig, PurposerGPT
+from purposer_lite.masks import attention_masks, dependency_map, figure3_mask, figure3_masks
+from purposer_lite.sampling import sample
+
+T = 8          # latent steps in these tests
+SMALL = dict(groups=3, codes=11, steps=T, n_layer=2, n_head=2, n_embd=32, point_width=16)
+
+CONFIGS = {
+    "unconditional": GPTConfig(**SMALL),
+    "prompt": GPTConfig(**SMALL, scene="prompt", action="prompt", target="pose", target_via="prompt"),
+    "feature": GPTConfig(**SMALL, scene="feature", action="feature", path="feature", target="pose", target_via="feature"),
+    "stream-path": GPTConfig(**SMALL, scene="prompt", action="prompt", path="stream", target="xy", target_via="stream"),
+    "stream-target": GPTConfig(**SMALL, scene="prompt", action="prompt", target="pose", target_via="stream"),
+    "locomotion": GPTConfig.locomotion(**SMALL),
+    "interaction": GPTConfig.interaction(**SMALL),
+}
+
+
+def make_cond(B=2, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    mask = torch.zeros(B, T, dtype=torch.bool)
+    mask[:, -1] = True
+    return Conditions(points=torch.randn(B, 64, 3, generator=g), point_labels=torch.randint(0, 8, (B, 64), generator=g),
+                      action=torch.randint(0, 5, (B,), generator=g), path=torch.randn(B, T, 2, generator=g),
+                      target=torch.randn(B, T, TARGET_DIM, generator=g) * mask[..., None], target_mask=mask,
+                      goal=torch.randn(B, 2, generator=g))
+
+
+def model(name, seed=0):
+    torch.manual_seed(seed)
+    return PurposerGPT(CONFIGS[name]).eval()
+
+
+@pytest.mark.parametrize("name", CONFIGS)
+def test_logits_shape_and_causality(name):
+    m, c = model(name), make_cond()
+    idx = torch.randint(0, 11, (2, T, 3))
+    logits = m(idx, c)
+    assert logits.shape == (2, T, 3, 11)
+    for t in range(T):
+        idx2 = idx.clone()
+        idx2[:, t:] = torch.randint(0, 11, (2, T - t, 3))
+        assert torch.equal(m(idx2, c)[:, : t + 1], logits[:, : t + 1]), f"step <= {t} saw a token >= {t}"
+
+
+@pytest.mark.parametrize("name", ["stream-path", "locomotion"])
+def test_future_stream_sees_the_end_of_the_path(name):
+    m, c = model(name), make_cond()
+    idx = torch.randint(0, 11, (2, T, 3))
+    c2 = replace(c, path=c.path.clone())
+    c2.path[:, -1] += 1.0
+    assert not torch.allclose(m(idx, c)[:, 0], m(idx, c2)[:, 0])
+
+
+def test_feature_level_cannot_see_the_future_path():
+    m, c = model("feature"), make_cond()
+    idx = torch.randint(0, 11, (2, T, 3))
+    c2 = replace(c, path=c.path.clone())
+    c2.path[:, -1] += 1.0
+    a, b = m(idx, c), m(idx, c2)
+    assert torch.equal(a[:, : T - 1], b[:, : T - 1])       # only the last step sees its own path point
+    assert not torch.allclose(a[:, -1], b[:, -1])
+
+
+def test_target_in_the_stream_reaches_the_first_step():
+    m, c = model("interaction"), make_cond()
+    idx = torch.randint(0, 11, (2, T, 3))
+    c2 = replace(c, target=c.target.clone())
+    c2.target[:, -1] += 0.5
+    assert not torch.allclose(m(idx, c)[:, 0], m(idx, c2)[:, 0])
+
+
+@pytest.mark.parametrize("name", CONFIGS)
+def test_kv_cache_matches_full_recomputation(name):
+    m, c = model(name), make_cond()
+    idx = torch.randint(0, 11, (2, T, 3))
+    full = m(idx, c)
+    state, logits = m.prefill(c, 2, T, "cpu")
+    assert torch.allclose(logits, full[:, 0], atol=1e-5)
+    for t in range(T - 1):
+        logits = m.step(state, idx[:, t])
+        assert torch.allclose(logits, full[:, t + 1], atol=1e-5)
+    # ... and with observed steps (past-motion conditioning)
+    state, logits = m.prefill(c, 2, T, "cpu", observed=idx[:, :3])
+    assert torch.allclose(logits, full[:, 3], atol=1e-5)
+
+
+@pytest.mark.parametrize("name", ["unconditional", "locomotion"])
+def test_sampling(name):
+    m = model(name)
+    c = None if name == "unconditional" else make_cond()
+    a = sample(m, c, k=5, seed=3, batch=2)
+    assert a.shape == (10, T, 3) and int(a.max()) < 11
+    assert torch.equal(a, sample(m, c, k=5, seed=3, batch=2))                        # deterministic by seed
+    assert torch.equal(a, sample(m, c, k=5, seed=3, batch=2, use_cache=False))      # cache changes nothing
+    obs = torch.randint(0, 11, (2, 2, 3))
+    s = sample(m, c, k=4, observed=obs, seed=0, batch=2)
+    assert torch.equal(s[:, :2], obs.repeat_interleave(4, 0))                        # Eq. 5: the past is kept
+    greedy = sample(m, c, k=3, temperature=0, batch=2)
+    assert torch.equal(greedy[0], greedy[1])
+    top1 = sample(m, c, k=3, top_k=1, seed=1, batch=2)
+    assert torch.equal(top1, greedy)
+
+
+def test_bad_inputs():
+    m, c = model("locomotion"), make_cond()
+    idx = torch.randint(0, 11, (2, T, 3))
+    with pytest.raises(ValueError, match=r"path must have shape \(2, 8, 2\)"):
+        m(idx, replace(c, path=c.path[:, :5]))
+    with pytest.raises(ValueError, match="outside any room"):
+        m(idx, replace(c, path=c.path + 100))
+    with pytest.raises(ValueError, match="unknown action"):
+        m(idx, replace(c, action=torch.tensor([0, 9])))
+    with pytest.raises(ValueError, match="points contains NaN"):
+        m(idx, replace(c, points=c.points.masked_fill(torch.rand_like(c.points) < 0.1, math.nan)))
+    with pytest.raises(ValueError, match="Conditions.path is missing"):
+        m(idx, replace(c, path=None))
+    mi = model("interaction")
+    with pytest.raises(ValueError, match="target must have shape"):
+        mi(idx, replace(c, target=torch.zeros(2, T, 21 * 3)))
+    with pytest.raises(ValueError, match="k must be a positive integer"):
+        sample(m, c, k=0)
+    with pytest.raises(ValueError, match="indices must be in"):
+        m(torch.full((2, T, 3), 11), c)
+    with pytest.raises(ValueError, match="must be one of"):
+        GPTConfig(path="prompt")
+
+
+def test_conditions_from_dataset(debug_dataset):
+    c = conditions_from_split(debug_dataset.test, 32)
+    d = debug_dataset.test
+    assert c.path.shape == (len(d["root"]), 32, 2)
+    assert torch.equal(c.path[:, -1], d["root"][:, -1, :2]) and torch.equal(c.goal, d["root"][:, -1, :2])
+    assert c.target_mask[:, -1].all() and not c.target_mask[:, :-1].any()
+    assert torch.equal(c.target[:, -1].view(-1, 22, 3), d["joints"][:, -1])
+
+
+def test_figure3_masks():
+    ms = figure3_masks(4)
+    for k, m in ms.items():
+        assert m.shape == (4, 9)
+        assert torch.equal(m[:, 1:5], torch.tril(torch.ones(4, 4), -1))   # tokens: strictly the past
+    assert ms["causal"][:, 0].sum() == 0 and ms["prompt"][:, 0].sum() == 4
+    assert torch.equal(ms["feature"][:, 5:], torch.tril(torch.ones(4, 4)))
+    assert ms["stream"][:, 5:].sum() == 16 and ms["prompt"][:, 5:].sum() == 0
+    with pytest.raises(ValueError):
+        figure3_mask("diagonal", 4)
+
+
+def test_measured_dependencies_follow_the_masks():
+    c = make_cond(B=1)
+    idx = torch.randint(0, 11, (1, T, 3))
+    dep_tok, dep_c = dependency_map(model("interaction"), idx, c)
+    assert torch.all(dep_tok.triu() == 0) and torch.all(dep_tok.tril(-1)[1:].sum(-1) > 0)
+    assert dep_c is not None and torch.all(dep_c > 0)                   # the stream: every step sees every c_s
+    dep_tok, dep_f = dependency_map(model("feature"), idx, c)
+    assert torch.all(dep_f.triu(1) == 0) and torch.all(dep_f.diagonal() > 0)
+    assert attention_masks(model("interaction"), T)["future stream"].all()
