@@ -29,7 +29,7 @@ class VQConfig:
     width: int = 128         # C, channels of the conv nets
     blocks: int = 2          # residual blocks at each rate, in encoder and decoder
     groups: int = 8          # G codebooks
-    codes: int = 64          # K codes *per book*
+    codes: int = 128         # K codes *per book*
     code_dim: int = 8        # D numbers per book and step
     downsample: int = 2      # f = T / T' (the paper uses 2, Sec. 3.5)
     beta: float = 0.25       # weight of the commitment term (VQ-VAE's value)

@@ -232,12 +232,13 @@ class PurposerGPT(nn.Module):
 
     # --- full forward ---------------------------------------------------------------------------
     def forward(self, idx, cond: Conditions | None = None, steps: int | None = None, tok_override=None,
-                g0_override=None):
+                g0_override=None, layer: int | None = None):
         """Logits ``(B, T', G, K)`` for every step of ``idx (B, T', G)`` (teacher forcing).
 
         ``steps`` is the length of the per-step conditions when ``idx`` is only a prefix of
         the sequence (default ``T'``). ``tok_override`` / ``g0_override`` replace the token
-        embeddings / stream input (used to measure dependency maps by gradients, ``masks.py``).
+        embeddings / stream input (used to measure dependency maps by gradients, ``masks.py``);
+        ``layer`` returns the step features ``(B, T', C)`` after that causal layer (1-based) instead.
         """
         B, Tp = idx.shape[:2]
         steps = steps or Tp
@@ -258,6 +259,8 @@ class PurposerGPT(nn.Module):
             x = blk(x)
             if gs is not None:                                                            # h~^l_t = h^l_t + g^l_t
                 x = torch.cat([x[:, :P], x[:, P:] + gs[l][:, :Tp]], 1)
+            if layer is not None and l + 1 == layer:
+                return x[:, P:]
         logits = self.head(self.ln_f(x[:, P:]))
         return logits.view(B, Tp, self.cfg.groups, self.cfg.codes)
 

@@ -56,13 +56,13 @@ def attention_masks(model: PurposerGPT, steps: int) -> dict:
     return out
 
 
-def dependency_map(model: PurposerGPT, idx: torch.Tensor, cond: Conditions | None = None):
+def dependency_map(model: PurposerGPT, idx: torch.Tensor, cond: Conditions | None = None, layer: int | None = None):
     """Measured dependencies of one sequence ``idx (1, T', G)``.
 
     Returns ``(tokens, conditions)``: ``(T', T')`` gradient norms of the logits at step t
-    (rows) with respect to the token embedding at step s, and with respect to the stream
-    input (or, for feature-level conditioning, the per-step feature) at step s; the second
-    is None when the model has neither.
+    (rows) -- or of the features after causal layer ``layer`` -- with respect to the token
+    embedding at step s, and with respect to the stream input (or, for feature-level
+    conditioning, the path input) at step s; the second is None when the model has neither.
     """
     model.eval()
     T = idx.shape[1]
@@ -77,11 +77,13 @@ def dependency_map(model: PurposerGPT, idx: torch.Tensor, cond: Conditions | Non
         # measure through the per-step path feature: a zero perturbation added to the path input
         add_param = torch.zeros(1, T, 2, requires_grad=True)
         cond = Conditions(**{**cond.__dict__, "path": cond.path + add_param})
-    logits = model(idx, cond, tok_override=tok, g0_override=g0)          # (1, T', G, K)
+    out_all = model(idx, cond, tok_override=tok, g0_override=g0, layer=layer)   # (1, T', G, K) or (1, T', C)
+    out_all = out_all.flatten(2)
+    probe = torch.randn(out_all.shape[-1], generator=torch.Generator().manual_seed(0))  # a fixed linear read-out
     dep_tok = torch.zeros(T, T)
     dep_c = torch.zeros(T, T) if (g0 is not None or add_param is not None) else None
     for t in range(T):
-        out = logits[0, t].logsumexp(-1).sum() + logits[0, t].std()
+        out = (out_all[0, t] * probe).sum()
         wrt = [tok] + ([g0] if g0 is not None else []) + ([add_param] if add_param is not None else [])
         grads = torch.autograd.grad(out, wrt, retain_graph=True, allow_unused=True)
         dep_tok[t] = grads[0][0].norm(dim=-1)

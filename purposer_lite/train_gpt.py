@@ -16,7 +16,7 @@ from .train_vq import default_device
 
 @dataclass(frozen=True)
 class GPTTrainConfig:
-    steps: int = 2000           # about 2 minutes on 2 CPU cores with the tiny preset
+    steps: int = 1800           # about 2 minutes on 2 CPU cores with the tiny preset
     batch_size: int = 32
     lr: float = 2e-3
     weight_decay: float = 0.01

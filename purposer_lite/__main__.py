@@ -1,0 +1,37 @@
+"""``python -m purposer_lite demo --out DIR [--commands "sit:chair,lie:bed"] [--seed S]``"""
+import argparse
+import sys
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m purposer_lite", description="purposer-lite: the main job")
+    sub = p.add_subparsers(dest="cmd", required=True)
+    d = sub.add_parser("demo", help="generate a long-term motion in a test room; write HTML, GIF and metrics")
+    d.add_argument("--out", required=True, help="output directory")
+    d.add_argument("--commands", default=None, help='comma-separated ACTION:OBJECT, e.g. "sit:chair,lie:bed"')
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--scene", type=int, default=None, help="test room id (default: one that has the objects)")
+    d.add_argument("--quiet", action="store_true")
+    a = p.parse_args(argv)
+    if a.seed < 0:
+        p.error(f"--seed must be >= 0, got {a.seed}")
+    from data_synth.dataset import DatasetError
+
+    from .checkpoint import CheckpointError
+    from .demo import DEFAULT_COMMANDS, run_demo
+    from .long_term import CommandError
+    try:
+        res = run_demo(a.out, a.commands or DEFAULT_COMMANDS, a.seed, a.scene, progress=not a.quiet,
+                       log=(lambda *_: None) if a.quiet else print)
+    except (CommandError, DatasetError, CheckpointError, ValueError, KeyError, OSError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    print(f"wrote {a.out}/motion.html, motion.gif, metrics.json: {res['frames']} frames "
+          f"({res['seconds_of_motion']} s), seam jump {res['seam_jump_cm']} cm "
+          f"(dataset p99 {res['dataset_p99_jump_cm']} cm), non-collision {res['noncollision']}, "
+          f"contact {res['contact']}, in {res['total_seconds']} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,111 @@
+"""The main job: ``python -m purposer_lite demo --out DIR [--commands "sit:chair,lie:bed"] [--seed S]``.
+
+Builds the tiny dataset if missing, trains or reuses the tiny models (auto-encoder,
+locomotion and interaction GPTs, target-pose model), generates one long-term motion in
+a test room, and writes ``motion.html`` (offline 3D viewer), ``motion.gif`` and
+``metrics.json``.
+"""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from data_synth.actions import generate_clip
+from data_synth.dataset import load_or_build
+from data_synth.navigation import OccupancyGrid
+from data_synth.stats import body_surface_from_motion
+
+from . import metrics
+from .export import export_gif, export_html
+from .features import motion_joints
+from .gpt import GPTConfig
+from .long_term import CommandError, generate_long_term, parse_commands, resolve
+from .targets import pretrained_targets
+from .train_gpt import GPTTrainConfig, pretrained_gpt
+from .train_vq import pretrained_vq
+
+DEFAULT_COMMANDS = "sit:chair,sit:couch,lie:couch"   # Figure 1's 'sit on table, sit on couch, lie on couch'
+
+
+def frame_jump_p99(ds) -> float:
+    """The dataset's 99th-percentile per-joint frame-to-frame jump (metres)."""
+    j = ds.train["joints"]
+    return float(torch.quantile((j[:, 1:] - j[:, :-1]).norm(dim=-1).flatten()[::7], 0.99))
+
+
+def pick_scene(ds, commands, seed):
+    """A test room that has every commanded object (the first one, in a seeded order)."""
+    ids = ds.scene_ids("test")
+    order = np.random.default_rng(seed).permutation(ids)
+    errors = []
+    for sid in order:
+        try:
+            resolve(ds.scene(int(sid)), commands)
+            return ds.scene(int(sid))
+        except CommandError as e:
+            errors.append(str(e))
+    raise CommandError(f"no test room can carry out {commands}: {errors[0]}")
+
+
+def run_demo(out, commands=DEFAULT_COMMANDS, seed: int = 0, scene_id=None, progress=True, log=print) -> dict:
+    t0 = time.perf_counter()
+    cmds = parse_commands(commands)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    log("[1/5] dataset")
+    ds = load_or_build("tiny", progress=progress)
+    scene = ds.scene(int(scene_id)) if scene_id is not None else pick_scene(ds, cmds, seed)
+    resolve(scene, cmds)
+    log("[2/5] models (trained once, then reused from the cache)")
+    vq, vinfo = pretrained_vq(ds, progress=progress)
+    gpts = {name: pretrained_gpt(ds, vq, vinfo["path"], getattr(GPTConfig, name)(), GPTTrainConfig(),
+                                 progress=progress, desc=name)[0] for name in ("locomotion", "interaction")}
+    targets, _ = pretrained_targets(ds, progress=progress)
+    log(f"[3/5] generating {cmds} in test room {scene.id} ({scene.describe_objects()})")
+    grid = OccupancyGrid(scene)
+    start = generate_clip(scene, grid, "idle", np.random.default_rng(seed), frames=8)
+    torch.manual_seed(seed)
+    motion = generate_long_term(scene, cmds, vq, gpts["locomotion"], gpts["interaction"], targets,
+                                start=(start.root[:2], start.rot6d[:2]), seed=seed)
+    log("[4/5] metrics")
+    joints = motion_joints(motion.root[None], motion.rot6d[None])[0]
+    jumps = (joints[1:] - joints[:-1]).norm(dim=-1).max(-1).values                 # (T-1,) largest joint jump
+    p99 = frame_jump_p99(ds)
+    seam = [float(jumps[s - 1]) for s in motion.seams if s > 0]
+    pts = body_surface_from_motion(motion.root, motion.rot6d)
+    segs = []
+    for s in motion.segments:
+        rec = dict(command=s.command, kind=s.kind, action=s.action, frames=[s.start, s.end], object_id=s.object_id)
+        if s.path is not None:
+            rec.update(path=np.round(s.path, 3).tolist(), path_err_cm=round(s.path_err_cm, 2))
+        if s.target is not None:
+            rec.update(target_root=np.round(s.target[0].numpy(), 3).tolist(), target_err_cm=round(s.target_err_cm, 2))
+            if s.action in ("sit", "lie"):
+                d = float(metrics.min_distance(scene, pts[s.end - 1:s.end], [s.object_id])[0])
+                rec.update(final_distance_m=round(d, 4), contact_002=d < 0.02)
+        segs.append(rec)
+    inter = [s for s in segs if "contact_002" in s]
+    res = dict(commands=commands, seed=seed, scene_id=scene.id, frames=len(motion.root),
+               seconds_of_motion=round(len(motion.root) / 30, 2),
+               seam_jump_cm=round(100 * max(seam), 3) if seam else 0.0,
+               seam_jumps_cm=[round(100 * v, 3) for v in seam],
+               dataset_p99_jump_cm=round(100 * p99, 3),
+               seam_jump_ratio=round(max(seam) / p99, 3) if seam else 0.0,
+               noncollision=round(float(metrics.noncollision(scene, pts).mean()), 4),
+               contact=round(sum(s["contact_002"] for s in inter) / len(inter), 3) if inter else None,
+               segments=segs)
+    log("[5/5] writing motion.html, motion.gif, metrics.json")
+    paths = [s.path for s in motion.segments if s.path is not None]
+    ghosts = [(s.target[0], s.target[1]) for s in motion.segments if s.target is not None]
+    export_html(out / "motion.html", scene, motion.root, motion.rot6d, paths=paths, ghosts=ghosts,
+                title=f"purposer-lite: {commands} in room {scene.id}")
+    export_gif(out / "motion.gif", scene, motion.root, motion.rot6d, every=4, paths=paths, title=commands)
+    res["total_seconds"] = round(time.perf_counter() - t0, 1)
+    tmp = out / "metrics.json.tmp"
+    tmp.write_text(json.dumps(res, indent=1))
+    tmp.replace(out / "metrics.json")
+    return res

@@ -1,0 +1,62 @@
+"""From context to motion: sample index sequences, decode them, and build conditions
+(paths from A*, target poses) for a chosen clip of a dataset."""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from data_synth.dataset import world_to_clip
+from data_synth.navigation import OccupancyGrid, resample_path
+
+from .autoencoder import MotionVQ
+from .conditioning import Conditions, conditions_from_split
+from .gpt import PurposerGPT
+from .sampling import sample
+
+
+@torch.no_grad()
+def generate(gpt: PurposerGPT, vq: MotionVQ, cond: Conditions, k: int = 1, observed=None, seed: int | None = 0,
+             temperature: float = 1.0, top_k=None):
+    """Sample ``k`` motions per condition and decode them: ``root (B k, T, 3)``, ``rot6d (B k, T, J, 6)``."""
+    idx = sample(gpt, cond, k=k, observed=observed, seed=seed, temperature=temperature, top_k=top_k)
+    root, rot6d = vq.decode(idx)
+    return root.cpu(), rot6d.cpu()
+
+
+def clip_context(ds, split: str, i: int, vq: MotionVQ):
+    """The ground-truth context of one dataset clip: ``(Conditions of batch 1, first-step indices (1, 1, G))``."""
+    d = ds.splits[split]
+    steps = ds.frames // vq.cfg.downsample
+    cond = conditions_from_split(d, steps, idx=slice(i, i + 1))
+    first = vq.encode(d["root"][i:i + 1, : vq.cfg.downsample], d["rot6d"][i:i + 1, : vq.cfg.downsample])
+    return cond, first
+
+
+def path_to_goal(scene, frame, start_xy, goal_xy, steps: int, speed: float = 1.1, fps: int = 30, factor: int = 2,
+                 grid: OccupancyGrid | None = None) -> torch.Tensor:
+    """An A* path from ``start_xy`` to ``goal_xy`` (room coordinates) as a path condition
+    ``(1, steps, 2)`` in the clip frame: one point per latent step, walked at ``speed`` m/s
+    from a standing start, stopping at the goal. Raises ``PathError`` if the goal is blocked."""
+    grid = grid or OccupancyGrid(scene)
+    route = grid.astar(np.asarray(start_xy, float), np.asarray(goal_xy, float))
+    dense = resample_path(route, 400)
+    seg = np.r_[0, np.cumsum(np.linalg.norm(np.diff(dense, axis=0), axis=1))]
+    t = (np.arange(steps) + 1) * factor / fps                                  # time at the end of each step
+    ramp = 0.5                                                                 # seconds to reach full speed
+    s = np.where(t < ramp, 0.5 * speed * t**2 / ramp, speed * (t - ramp / 2))
+    s = np.minimum(s, seg[-1])
+    pts = np.stack([np.interp(s, seg, dense[:, 0]), np.interp(s, seg, dense[:, 1])], -1)
+    return torch.tensor(world_to_clip(pts, frame), dtype=torch.float32)[None]
+
+
+def check_path_in_room(scene, frame, path: torch.Tensor, margin: float = 0.0) -> None:
+    """Raise a ValueError naming the first path point (clip frame ``(B, T', 2)``) outside the room."""
+    from data_synth.dataset import clip_to_world
+
+    world = clip_to_world(path.reshape(-1, 2), frame)
+    inside = scene.contains_xy(world, margin)
+    if not inside.all():
+        k = int(np.flatnonzero(~inside)[0])
+        x, y = world[k]
+        raise ValueError(f"path point {k} at ({x:.2f}, {y:.2f}) is outside room {scene.id} "
+                         f"[0, {scene.size[0]:.2f}] x [0, {scene.size[1]:.2f}]")
