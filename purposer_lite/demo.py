@@ -23,7 +23,7 @@ from . import metrics
 from .export import export_gif, export_html
 from .features import motion_joints
 from .gpt import GPTConfig
-from .long_term import CommandError, generate_long_term, parse_commands, resolve
+from .long_term import CommandError, check_names, generate_long_term, parse_commands, resolve
 from .targets import pretrained_targets
 from .train_gpt import GPTTrainConfig, pretrained_gpt
 from .train_vq import pretrained_vq
@@ -53,7 +53,7 @@ def pick_scene(ds, commands, seed):
 
 def run_demo(out, commands=DEFAULT_COMMANDS, seed: int = 0, scene_id=None, progress=True, log=print) -> dict:
     t0 = time.perf_counter()
-    cmds = parse_commands(commands)
+    cmds = check_names(parse_commands(commands))
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     log("[1/5] dataset")

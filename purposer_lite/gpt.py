@@ -217,7 +217,11 @@ class PurposerGPT(nn.Module):
             if cfg.path == "stream":
                 g0 = g0 + self.path_enc(cond.path)
             if cfg.target != "none" and cfg.target_via == "stream":
-                m = cond.target_mask.float()[..., None]
+                if cond.target_mask is not None:
+                    m = cond.target_mask.float()[..., None]
+                else:                                      # a target position without a mask: the last step
+                    m = torch.zeros(batch, steps, 1, device=device)
+                    m[:, -1] = 1
                 tgt = self.target_enc(cond.target) if cfg.target == "pose" else self.target_enc(cond.goal)[:, None]
                 g0 = g0 + m * (tgt + self.mask_emb)
         return prompts, add, g0

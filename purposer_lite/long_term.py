@@ -77,8 +77,21 @@ def parse_commands(text: str) -> list:
     return out
 
 
+def check_names(commands):
+    """Check actions and object labels before anything is loaded."""
+    for a, o in commands:
+        if a not in COMMAND_ACTIONS:
+            raise CommandError(f"unknown action {a!r}; actions are {', '.join(COMMAND_ACTIONS)}")
+        if o.split("#")[0] not in LABELS:
+            raise CommandError(f"unknown object {o!r}; objects are {', '.join(LABELS)}")
+        if a != "walk" and a not in AFFORDANCES[o.split("#")[0]]:
+            ok = [l for l, acts in AFFORDANCES.items() if a in acts]
+            raise CommandError(f"cannot {a} on a {o.split('#')[0]}; {a} works on {', '.join(ok)}")
+    return commands
+
+
 def resolve(scene, commands):
-    """Check commands against the room; returns ``[(action, SceneObject)]`` (nearest-first choice later)."""
+    """Check commands against the room: every object must be there."""
     for a, o in commands:
         if a not in COMMAND_ACTIONS:
             raise CommandError(f"unknown action {a!r}; actions are {', '.join(COMMAND_ACTIONS)}")
@@ -99,7 +112,7 @@ def resolve(scene, commands):
 class Chainer:
     """Generates clip after clip from the motion so far."""
 
-    def __init__(self, scene, vq, loco, inter, targets, seed=0, points=8192, temperature=1.0):
+    def __init__(self, scene, vq, loco, inter, targets, seed=0, points=8192, temperature=1.0, candidates=8):
         self.scene, self.vq, self.loco, self.inter, self.targets = scene, vq, loco, inter, targets
         self.grid = OccupancyGrid(scene)
         self.steps, self.f = loco.cfg.steps, vq.cfg.downsample
@@ -107,12 +120,12 @@ class Chainer:
         pts, labs = scene.point_cloud(points, seed=seed)
         self.pts, self.labs = pts.numpy().astype(np.float64), labs
         self.rng = np.random.default_rng(seed)
-        self.seed, self.temperature = seed, temperature
+        self.seed, self.temperature, self.candidates = seed, temperature, candidates
 
     # --- frames ---------------------------------------------------------------------------------
     @staticmethod
     def frame_of(root, rot6d):
-        fwd = rot6d_to_matrix(rot6d[0])[:, 0]
+        fwd = rot6d_to_matrix(rot6d[0, 0])[:, 0]          # where the body faces at the first frame
         return (float(root[0, 0]), float(root[0, 1]), float(torch.atan2(fwd[1], fwd[0])))
 
     @staticmethod
@@ -155,14 +168,30 @@ class Chainer:
             cond.target = torch.zeros(1, self.steps, TARGET_DIM)
             cond.target[:, -1] = motion_joints(tr[None], tq[None])[0, 0].flatten()
             cond.target_mask = mask
-        idx = sample(model, cond, k=1, observed=observed, seed=int(self.rng.integers(2**31)),
+        # best of `candidates` samples: the one that ends closest to its target / follows its path best
+        idx = sample(model, cond, k=self.candidates, observed=observed, seed=int(self.rng.integers(2**31)),
                      temperature=self.temperature)
         r, q = self.vq.decode(idx)
-        r, q = self.to_world(r[0], q[0], frame)
+        if cond.target is not None:
+            goal = cond.target[0, -1].view(-1, 3)
+            score = (motion_joints(r[:, -1:], q[:, -1:])[:, 0] - goal).norm(dim=-1).mean(-1)
+        else:
+            score = (r[:, self.f - 1::self.f, :2] - cond.path[0]).norm(dim=-1).mean(-1)
+        best = int(score.argmin())
+        r, q = self.to_world(r[best], q[best], frame)
         r = r + (motion.root[-1] - r[self.f - 1])          # meet the motion so far at the last observed frame
         return r[self.f:], q[self.f:]
 
-    def append(self, motion, r, q, seg: Segment):
+    def append(self, motion, r, q, seg: Segment, blend: int = 4):
+        # cross-fade the first frames from the last pose so far: the decoder reproduces the observed
+        # frames only approximately, and a seam should not jump (6D averages stay valid rotations)
+        w = torch.arange(1, blend + 1, dtype=torch.float32) / (blend + 1)
+        n = min(blend, len(r))
+        q = q.clone()
+        r = r.clone()
+        last_q = matrix_to_rot6d(rot6d_to_matrix(motion.rot6d[-1]))
+        q[:n] = (1 - w[:n, None, None]) * last_q + w[:n, None, None] * q[:n]
+        q[:n] = matrix_to_rot6d(rot6d_to_matrix(q[:n]))
         seg.start = len(motion.root)
         motion.seams.append(seg.start)
         motion.root = torch.cat([motion.root, r])
@@ -179,6 +208,9 @@ class Chainer:
             route = np.array([start, goal_xy])          # start inside a clearance zone: walk straight out
         dense = resample_path(route, 400)
         arc = np.r_[0, np.cumsum(np.linalg.norm(np.diff(dense, axis=0), axis=1))]
+        if arc[-1] > 0.25:                                 # face the way first (walk clips start facing it)
+            ahead = dense[min(len(dense) - 1, int(np.searchsorted(arc, 0.5)))] - dense[0]
+            self.turn_to(motion, float(np.arctan2(ahead[1], ahead[0])), f"turn ({command})")
         done, pieces = 0.0, 0
         t = (np.arange(1, self.steps) * self.f) / 30.0                          # steps after the observed one
         while arc[-1] - done > 0.25 and pieces < 12:
@@ -193,11 +225,24 @@ class Chainer:
             done = float(s[-1])
             pieces += 1
 
-    def interact(self, motion, action, obj, command):
-        target = sample_targets(self.targets, self.scene, action, obj.id, seed=int(self.rng.integers(2**31)))
-        target = (target[0][0], target[1][0])
+    def turn_to(self, motion, yaw, command):
+        """Turn on the spot (an idle clip of the interaction model towards the current pose, turned)."""
+        r0, q0 = motion.root[-1], motion.rot6d[-1]
+        fwd = rot6d_to_matrix(q0[0])[:, 0]
+        delta = float(yaw - torch.atan2(fwd[1], fwd[0]))
+        delta = (delta + np.pi) % (2 * np.pi) - np.pi
+        if abs(delta) < np.deg2rad(30):
+            return
+        q = q0.clone()
+        q[0] = matrix_to_rot6d(rot_z(torch.tensor(delta, dtype=torch.float32)) @ rot6d_to_matrix(q0[0]))
+        self.interact(motion, "idle", None, command, target=(r0.clone(), q))
+
+    def interact(self, motion, action, obj, command, target=None):
+        if target is None:
+            target = sample_targets(self.targets, self.scene, action, obj.id, seed=int(self.rng.integers(2**31)))
+            target = (target[0][0], target[1][0])
         r, q = self.clip(motion, self.inter, action, target[0][:2].numpy(), target_w=target)
-        seg = Segment(command, "interaction", action, 0, 0, object_id=obj.id, target=target)
+        seg = Segment(command, "interaction", action, 0, 0, object_id=obj.id if obj is not None else -1, target=target)
         tj = motion_joints(target[0][None, None], target[1][None, None])[0, 0]
         seg.target_err_cm = 100 * float((motion_joints(r[None, -1:], q[None, -1:])[0, 0] - tj).norm(dim=-1).mean())
         self.append(motion, r, q, seg)
@@ -207,7 +252,7 @@ class Chainer:
         fwd = np.array([np.cos(obj.yaw), np.sin(obj.yaw)])
         side = np.array([-fwd[1], fwd[0]])
         c, _, _, _ = obj.surface_world("seat")
-        for d in (0.9, 1.1, 1.3, 0.7, 1.6):
+        for d in (0.45, 0.6, 0.8, 1.0, 1.3):
             for lat in (0.0, 0.3, -0.3, 0.6, -0.6):
                 p = c[:2] + fwd * (obj.item.footprint[0] + d) + side * lat
                 if self.grid.is_free(p):
@@ -216,11 +261,11 @@ class Chainer:
 
 
 def generate_long_term(scene, commands, vq, loco, inter, targets, start=None, seed: int = 0,
-                       temperature: float = 1.0) -> LongMotion:
+                       temperature: float = 1.0, candidates: int = 8) -> LongMotion:
     """Carry out ``commands`` (``[(action, label)]``) in ``scene``; ``start`` is an initial
     motion ``(root (T0, 3), rot6d (T0, J, 6))`` of at least 2 frames in room coordinates."""
     resolve(scene, commands)
-    ch = Chainer(scene, vq, loco, inter, targets, seed=seed, temperature=temperature)
+    ch = Chainer(scene, vq, loco, inter, targets, seed=seed, temperature=temperature, candidates=candidates)
     if start is None:
         raise ValueError("a start motion of at least 2 frames is needed (e.g. from data_synth.generate_clip)")
     motion = LongMotion(root=torch.as_tensor(start[0], dtype=torch.float32), rot6d=torch.as_tensor(start[1], dtype=torch.float32))
@@ -242,6 +287,8 @@ def generate_long_term(scene, commands, vq, loco, inter, targets, start=None, se
             if np.linalg.norm(spot - motion.root[-1, :2].numpy()) > 0.4:
                 ch.walk_to(motion, spot, cmd)
         if action != "walk":
+            if on is None:
+                ch.turn_to(motion, obj.yaw, f"turn ({cmd})")      # back to the seat, as sit and lie clips start
             ch.interact(motion, action, obj, cmd)
             on = obj
     return motion
