@@ -159,7 +159,7 @@ def train_targets(model: TargetPoseVAE, x, c, on_step=None, progress=True) -> di
     return dict(train_seconds=time.perf_counter() - t0, steps=cfg.steps, poses=len(x))
 
 
-def pretrained_targets(ds, cfg: TargetConfig = TargetConfig(), progress=True, retrain=False):
+def pretrained_targets(ds, cfg: TargetConfig = TargetConfig(), progress=True, retrain=False, on_step=None):
     key = config_key(cfg.to_dict(), ds.manifest["config_hash"])
     path = cache_dir() / f"targets-{key}.pt"
     if path.exists() and not retrain:
@@ -167,7 +167,7 @@ def pretrained_targets(ds, cfg: TargetConfig = TargetConfig(), progress=True, re
         return load_state(TargetPoseVAE(cfg), blob, path).eval(), dict(blob["meta"], cached=True, path=str(path))
     x, c = target_training_set(ds)
     model = TargetPoseVAE(cfg)
-    info = train_targets(model, x, c, progress=progress)
+    info = train_targets(model, x, c, on_step=on_step, progress=progress)
     save_checkpoint(path, "targets", cfg.to_dict(), model, meta=info)
     return model, dict(info, cached=False, path=str(path))
 
