@@ -342,6 +342,8 @@ class SyntheticDataset:
         if not 0 <= i < n:
             raise IndexError(f"{split} has {n} clips, asked for clip {i}")
         c = {k: v[i] for k, v in d.items()}
+        # the final (target) pose of the clip is its last frame
+        c["target_root"], c["target_rot6d"], c["target_joints"] = c["root"][-1], c["rot6d"][-1], c["joints"][-1]
         c["action_name"] = ACTIONS[int(c["action"])]
         c["object_name"] = OBJECT_LABELS[int(c["object_label"])]
         return c
