@@ -98,25 +98,17 @@ def plan_walk(feet: Feet, path: np.ndarray, style: Style, final_yaw: float | Non
         pts = resample_path(path, 8 * n + 1)
         tang = np.gradient(pts, axis=0)
         yaws = np.arctan2(tang[:, 1], tang[:, 0])
-        # lead with the foot on the outside of the first turn... simply: the foot behind goes first
-        h0 = yaws[0]
-        fwd = np.array([np.cos(h0), np.sin(h0)])
+        # the foot that is behind goes first
+        fwd = np.array([np.cos(yaws[0]), np.sin(yaws[0])])
         foot = int(np.argmin(cur.xy @ fwd))
-        for k in range(1, n + 1):
-            i = 8 * k
+        # n strides along the path, then a closing step that brings the trailing foot alongside
+        for i in [8 * k for k in range(1, n + 1)] + [8 * n]:
             side = 1.0 if foot == 0 else -1.0
             left = np.array([-np.sin(yaws[i]), np.cos(yaws[i])])
             xy = pts[i] + side * left * style.stance_width / 2
             steps.append((foot, xy, yaws[i]))
             cur.xy[foot], cur.yaw[foot] = xy, yaws[i]
             foot = 1 - foot
-        # closing step: bring the trailing foot alongside
-        i = 8 * n
-        side = 1.0 if foot == 0 else -1.0
-        left = np.array([-np.sin(yaws[i]), np.cos(yaws[i])])
-        xy = pts[i] + side * left * style.stance_width / 2
-        steps.append((foot, xy, yaws[i]))
-        cur.xy[foot], cur.yaw[foot] = xy, yaws[i]
         heading = float(yaws[-1])
     target = final_feet.yaw.mean() if final_feet is not None else final_yaw
     if target is not None:

@@ -42,20 +42,25 @@ def pose_motion(root, rot6d):
     return forward_kinematics(rot6d_to_matrix(rot6d), root)
 
 
+def capsule_mesh(cap):
+    """A capsule's triangle mesh in the frame of the joint that carries it: ``(verts, normals, faces)``."""
+    a, b = np.array(cap.a), np.array(cap.b)
+    length = float(np.linalg.norm(b - a))
+    m = trimesh.creation.capsule(height=max(length, 1e-4), radius=cap.radius, count=[8, 8])
+    # trimesh's capsule runs along z from 0 to height: align it with a -> b
+    axis = (b - a) / length if length > 1e-6 else np.array([0.0, 0.0, 1.0])
+    R = trimesh.geometry.align_vectors([0, 0, 1], axis)[:3, :3]
+    return m.vertices @ R.T + a, m.vertex_normals @ R.T, m.faces
+
+
 def _capsule_template():
     verts, normals, faces, joint = [], [], [], []
     offset = 0
     for cap in CAPSULES:
-        a, b = np.array(cap.a), np.array(cap.b)
-        length = float(np.linalg.norm(b - a))
-        m = trimesh.creation.capsule(height=max(length, 1e-4), radius=cap.radius, count=[8, 8])
-        # trimesh's capsule runs along z from 0 to height: align it with a -> b
-        axis = (b - a) / length if length > 1e-6 else np.array([0.0, 0.0, 1.0])
-        R = trimesh.geometry.align_vectors([0, 0, 1], axis)[:3, :3]
-        v = m.vertices @ R.T + a
+        v, n, f = capsule_mesh(cap)
         verts.append(v)
-        normals.append(m.vertex_normals @ R.T)
-        faces.append(m.faces + offset)
+        normals.append(n)
+        faces.append(f + offset)
         joint.append(np.full(len(v), JOINT_INDEX[cap.joint]))
         offset += len(v)
     return np.concatenate(verts), np.concatenate(normals), np.concatenate(faces), np.concatenate(joint)

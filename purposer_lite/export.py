@@ -20,7 +20,7 @@ import torch
 from data_synth.body_surface import CAPSULES
 from data_synth.rotations import _matrix_to_quat
 from data_synth.skeleton import JOINT_INDEX
-from data_synth.viewer import COLORS, pose_motion
+from data_synth.viewer import COLORS, capsule_mesh, pose_motion
 
 
 def three_js_source() -> str:
@@ -40,16 +40,10 @@ def _b64(a: np.ndarray) -> str:
 
 
 def _capsule_meshes():
-    import trimesh
-
     out = []
     for cap in CAPSULES:
-        a, b = np.array(cap.a), np.array(cap.b)
-        length = float(np.linalg.norm(b - a))
-        m = trimesh.creation.capsule(height=max(length, 1e-4), radius=cap.radius, count=[8, 8])
-        axis = (b - a) / length if length > 1e-6 else np.array([0.0, 0.0, 1.0])
-        R = trimesh.geometry.align_vectors([0, 0, 1], axis)[:3, :3]
-        out.append(dict(joint=JOINT_INDEX[cap.joint], v=_b64(m.vertices @ R.T + a), f=m.faces.ravel().tolist()))
+        v, _, f = capsule_mesh(cap)
+        out.append(dict(joint=JOINT_INDEX[cap.joint], v=_b64(v), f=f.ravel().tolist()))
     return out
 
 
