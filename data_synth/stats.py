@@ -59,7 +59,7 @@ def dataset_stats(ds: SyntheticDataset, progress: bool = False) -> dict:
     free_frac, n_frames, contact_ok, n_inter = 0.0, 0, 0, 0
     skate_sum, skate_n = 0.0, 0
     inter = {ACTIONS.index("sit"), ACTIONS.index("lie")}
-    bar = tqdm(total=len(ds), desc="stats", unit="clip", disable=not progress)
+    bar = tqdm(total=len(ds), desc="stats", unit="clip", disable=not progress, mininterval=1.0)
     for split, d in ds.splits.items():
         for i in range(len(d["action"])):
             scene = ds.scene(int(d["scene_id"][i]))

@@ -141,7 +141,7 @@ def train_targets(model: TargetPoseVAE, x, c, on_step=None, progress=True) -> di
     g = torch.Generator().manual_seed(cfg.seed)
     t0 = time.perf_counter()
     joints = motion_joints(x[:, None, :3], x[:, None, 3:].view(-1, 1, 22, 6))
-    for step in tqdm(range(cfg.steps), desc="target poses", disable=not progress):
+    for step in tqdm(range(cfg.steps), desc="target poses", disable=not progress, mininterval=1.0):
         b = torch.randint(len(x), (cfg.batch_size,), generator=g)
         xh, mu, logvar = model(x[b], c[b])
         jh = motion_joints(xh[:, None, :3], xh[:, None, 3:].view(-1, 1, 22, 6))

@@ -49,7 +49,8 @@ def train_gpt(model: PurposerGPT, idx: torch.Tensor, split: dict, cfg: GPTTrainC
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=cfg.steps, pct_start=0.05)
     g = torch.Generator().manual_seed(cfg.seed)
     t0, last = time.perf_counter(), float("nan")
-    bar = tqdm(range(cfg.steps), desc=desc, disable=not progress)
+    # mininterval: a notebook progress bar sends a message per refresh; thousands flood the kernel channel
+    bar = tqdm(range(cfg.steps), desc=desc, disable=not progress, mininterval=1.0)
     for step in bar:
         b = torch.randint(len(idx), (cfg.batch_size,), generator=g)
         loss = model.nll(idx[b].to(device), cond_all.index(b).to(device))
@@ -60,7 +61,7 @@ def train_gpt(model: PurposerGPT, idx: torch.Tensor, split: dict, cfg: GPTTrainC
         sched.step()
         last = float(loss.detach())
         if step % 20 == 0:
-            bar.set_postfix(nll=f"{last:.3f}")
+            bar.set_postfix(nll=f"{last:.3f}", refresh=False)
         if on_step is not None:
             on_step(step, {"nll": last})
     model.eval()

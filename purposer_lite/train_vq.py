@@ -59,7 +59,8 @@ def train_vq(model: MotionVQ, split: dict, cfg: VQTrainConfig = VQTrainConfig(),
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=cfg.steps, pct_start=0.1)
     g = torch.Generator().manual_seed(cfg.seed)
     t0, resets, hist = time.perf_counter(), 0, []
-    bar = tqdm(range(cfg.steps), desc="auto-encoder", disable=not progress)
+    # mininterval: a notebook progress bar sends a message per refresh; thousands flood the kernel channel
+    bar = tqdm(range(cfg.steps), desc="auto-encoder", disable=not progress, mininterval=1.0)
     for step in bar:
         b = torch.randint(len(x_all), (cfg.batch_size,), generator=g).to(device)
         losses, _ = vq_losses(model, x_all[b], root_all[b], joints_all[b], cfg.w_pos)
@@ -73,7 +74,7 @@ def train_vq(model: MotionVQ, split: dict, cfg: VQTrainConfig = VQTrainConfig(),
         vals = {k: float(v.detach()) for k, v in losses.items()}
         hist.append(vals["loss"])
         if step % 20 == 0:
-            bar.set_postfix(loss=f"{vals['loss']:.3f}", pos_cm=f"{vals['pos'] * 100:.2f}")
+            bar.set_postfix(loss=f"{vals['loss']:.3f}", pos_cm=f"{vals['pos'] * 100:.2f}", refresh=False)
         if on_step is not None:
             on_step(step, vals)
     model.eval()
