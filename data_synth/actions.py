@@ -213,7 +213,6 @@ def _lower(standing, seated, rng):
     u = np.arange(1, n + 1) / n
     back = minjerk(np.clip(u / 0.75, 0, 1))
     down = minjerk(np.clip((u - 0.12) / 0.88, 0, 1))
-    curves = {"root_pos": None}
     t = ph.blend(standing, seated, n, {"root_rot": minjerk(u)})
     p0, p1 = standing.root_pos[-1], seated.root_pos[0]
     t.root_pos = np.stack([p0[0] + back * (p1[0] - p0[0]), p0[1] + back * (p1[1] - p0[1]),
@@ -223,7 +222,6 @@ def _lower(standing, seated, rng):
     t.spine[:, 0] += 0.3 * bump
     t.ankles[:] = seated.ankles[0]
     t.foot_rot[:] = seated.foot_rot[0]
-    del curves
     return t
 
 

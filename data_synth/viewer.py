@@ -12,9 +12,8 @@ import torch
 import trimesh
 
 from .body_surface import CAPSULES
-from .furniture import LABELS
 from .scene import POINT_LABELS, Scene
-from .skeleton import JOINT_INDEX, NUM_JOINTS, PARENTS, forward_kinematics
+from .skeleton import JOINT_INDEX, NUM_JOINTS, forward_kinematics
 
 COLORS = {"floor": "#d8d4cc", "wall": "#bfc6cc", "chair": "#c0803a", "couch": "#4f7cac", "bed": "#8f6bb3",
           "table": "#8c6d4f", "desk": "#6d8c4f", "cabinet": "#9a9a9a", "none": "#cccccc"}

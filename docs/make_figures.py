@@ -3,7 +3,6 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
 
 from data_synth import ACTIONS, load_or_build  # noqa: E402
 from data_synth.dataset import clip_to_world  # noqa: E402

@@ -15,7 +15,6 @@ from importlib import resources
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from data_synth.body_surface import CAPSULES
 from data_synth.rotations import _matrix_to_quat

@@ -15,7 +15,6 @@ from __future__ import annotations
 import time
 from dataclasses import asdict, dataclass
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -28,7 +27,7 @@ from data_synth.phases import CONTACT_GAP
 from data_synth.rotations import matrix_to_rot6d, rot6d_to_matrix, rot_z
 from data_synth.stats import body_surface_from_motion
 
-from .checkpoint import CheckpointError, cache_dir, config_key, load_checkpoint, load_state, save_checkpoint
+from .checkpoint import cache_dir, config_key, load_checkpoint, load_state, save_checkpoint
 from .features import motion_joints
 
 TARGET_ACTIONS = ("sit", "lie", "stand_up")
