@@ -100,7 +100,7 @@ def run_demo(out, commands=DEFAULT_COMMANDS, seed: int = 0, scene_id=None, progr
                segments=segs)
     log("[5/5] writing motion.html, motion.gif, metrics.json")
     paths = [s.path for s in motion.segments if s.path is not None]
-    ghosts = [(s.target[0], s.target[1]) for s in motion.segments if s.target is not None]
+    ghosts = [(s.target[0], s.target[1]) for s in motion.segments if s.target is not None and s.action in ("sit", "lie")]
     export_html(out / "motion.html", scene, motion.root, motion.rot6d, paths=paths, ghosts=ghosts,
                 title=f"purposer-lite: {commands} in room {scene.id}")
     export_gif(out / "motion.gif", scene, motion.root, motion.rot6d, every=4, paths=paths, title=commands)
