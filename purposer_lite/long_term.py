@@ -30,6 +30,7 @@ from data_synth.furniture import AFFORDANCES, LABELS
 from data_synth.navigation import OccupancyGrid, PathError, resample_path
 from data_synth.rotations import matrix_to_rot6d, rot6d_to_matrix, rot_z
 
+from . import metrics
 from .conditioning import TARGET_DIM, Conditions
 from .features import motion_joints
 from .sampling import sample
@@ -174,9 +175,9 @@ class Chainer:
         r, q = self.vq.decode(idx)
         if cond.target is not None:
             goal = cond.target[0, -1].view(-1, 3)
-            score = (motion_joints(r[:, -1:], q[:, -1:])[:, 0] - goal).norm(dim=-1).mean(-1)
+            score = metrics.target_error(motion_joints(r[:, -1:], q[:, -1:]), goal.expand(len(r), -1, -1))
         else:
-            score = (r[:, self.f - 1::self.f, :2] - cond.path[0]).norm(dim=-1).mean(-1)
+            score = metrics.path_error(r, cond.path.expand(len(r), -1, -1), self.f)
         best = int(score.argmin())
         r, q = self.to_world(r[best], q[best], frame)
         r = r + (motion.root[-1] - r[self.f - 1])          # meet the motion so far at the last observed frame
@@ -220,7 +221,7 @@ class Chainer:
             r, q = self.clip(motion, self.loco, "walk", pts.mean(0), path_w=path)
             seg = Segment(command, "locomotion", "walk", 0, 0, path=path)
             full_r = torch.cat([motion.root[-self.f:], r])
-            seg.path_err_cm = 100 * float((full_r[self.f - 1::self.f, :2] - torch.tensor(path, dtype=torch.float32)).norm(dim=-1).mean())
+            seg.path_err_cm = 100 * float(metrics.path_error(full_r[None], torch.tensor(path, dtype=torch.float32)[None], self.f)[0])
             self.append(motion, r, q, seg)
             done = float(s[-1])
             pieces += 1
@@ -244,7 +245,7 @@ class Chainer:
         r, q = self.clip(motion, self.inter, action, target[0][:2].numpy(), target_w=target)
         seg = Segment(command, "interaction", action, 0, 0, object_id=obj.id if obj is not None else -1, target=target)
         tj = motion_joints(target[0][None, None], target[1][None, None])[0, 0]
-        seg.target_err_cm = 100 * float((motion_joints(r[None, -1:], q[None, -1:])[0, 0] - tj).norm(dim=-1).mean())
+        seg.target_err_cm = 100 * float(metrics.target_error(motion_joints(r[None, -1:], q[None, -1:]), tj[None])[0])
         self.append(motion, r, q, seg)
 
     def approach_spot(self, obj):
