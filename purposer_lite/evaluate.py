@@ -1,4 +1,9 @@
-"""Sampling-based evaluation of a conditioned GPT on clips from test scenes."""
+"""Sampling-based evaluation of a conditioned GPT on clips from test scenes (Sec. 4.1's metrics).
+
+``evaluate_gpt`` returns, on one sample per test clip: NLL (nats per index), path and
+target errors, non-collision, contact at 2 cm and 1 cm, foot skating, FD_static (with a
+pose prior), and APD on joints and markers from K=20 samples of ``apd_cases`` clips.
+"""
 from __future__ import annotations
 
 import torch
@@ -12,6 +17,7 @@ from .autoencoder import MotionVQ
 from .conditioning import conditions_from_split
 from .features import motion_joints
 from .gpt import PurposerGPT
+from .pose_prior import fd_static
 from .sampling import sample
 from .train_gpt import encode_split
 
@@ -28,27 +34,102 @@ def decode(vq: MotionVQ, idx: torch.Tensor, batch_size: int = 256):
 
 
 @torch.no_grad()
-def physics(ds, split: str, clip_ids, root, rot6d, threshold: float = 0.02):
-    """Per clip: mean non-collision over frames, and contact of the final frame with the target object."""
+def physics(ds, split: str, clip_ids, root, rot6d, threshold=0.02):
+    """Per clip: mean non-collision over frames, and contact of the final (anchor) frame with
+    the target object (``None`` for clips without one). ``threshold`` may be a tuple of
+    thresholds; then one contact list per threshold is returned."""
     d = ds.splits[split]
-    nonc, cont = [], []
+    many = isinstance(threshold, (tuple, list))
+    ths = tuple(threshold) if many else (threshold,)
+    nonc, cont = [], [[] for _ in ths]
     for j, i in enumerate(clip_ids):
         scene = ds.scene(int(d["scene_id"][i]))
         pts = clip_to_world(body_surface_from_motion(root[j], rot6d[j]), d["frame"][i].tolist())
         nonc.append(float(metrics.noncollision(scene, pts).mean()))
         obj = int(d["object_id"][i])
-        cont.append(bool(metrics.contact(scene, pts[-1:], threshold, [obj])[0]) if obj >= 0 else None)
-    return nonc, cont
+        dist = float(metrics.min_distance(scene, pts[-1:], [obj])[0]) if obj >= 0 else None
+        for c, th in zip(cont, ths):
+            c.append(None if dist is None else dist < th)
+    return (nonc, cont) if many else (nonc, cont[0])
+
+
+def bodies(root: torch.Tensor, rot6d: torch.Tensor):
+    """Joints ``(..., T, J, 3)`` and markers ``(..., T, M, 3)`` of motions."""
+    from data_synth.body_surface import markers
+    from data_synth.rotations import rot6d_to_matrix
+    from data_synth.skeleton import forward_kinematics
+
+    joints, grot = forward_kinematics(rot6d_to_matrix(rot6d), root)
+    return joints, markers(joints, grot)
+
+
+@torch.no_grad()
+def motion_metrics(ds, split: str, data: dict, root, rot6d, path=None, prior=None, recon_rot6d=None) -> dict:
+    """Metrics of motions ``root (B, T, 3)``, ``rot6d (B, T, J, 6)``, motion b made for clip b of
+    ``data`` (a split, or a subset of one, of ``ds``): path and target errors, non-collision, contact
+    at 2 and 1 cm (sit / lie clips, final frame, target object), foot skating, FD_static.
+
+    FD_static is measured against the clips' real frames (``fd_static``, as in the paper) and,
+    given ``recon_rot6d``, against the auto-encoder's reconstructions of the same clips
+    (``fd_static_recon``): every generator decodes through that auto-encoder, whose own error
+    (FD about 0.3 to the real frames on the tiny preset) otherwise hides the differences
+    between generators."""
+    if len(root) != len(data["action"]):
+        raise ValueError(f"{len(root)} motions for {len(data['action'])} clips")
+    joints = motion_joints(root, rot6d)
+    out = {}
+    if path is not None:
+        out["path_err_cm"] = 100 * float(metrics.path_error(root, path).mean())
+    out["target_err_cm"] = 100 * float(metrics.target_error(joints, data["joints"][:, -1]).mean())
+    inter = torch.isin(data["action"], torch.tensor(INTERACTIONS))
+    out["target_err_cm_interactions"] = 100 * float(metrics.target_error(joints[inter], data["joints"][inter, -1]).mean())
+    walk = data["action"] == ACTIONS.index("walk")
+    if path is not None:
+        out["path_err_cm_walk"] = 100 * float(metrics.path_error(root[walk], path[walk]).mean())
+    view = _SplitView(ds, {**ds.splits, split: data})
+    nonc, (c2, c1) = physics(view, split, range(len(root)), root, rot6d, (0.02, 0.01))
+    out["noncollision"] = sum(nonc) / len(nonc)
+    inter_ids = inter.nonzero().flatten().tolist()
+    out["contact_002"] = sum(c2[i] for i in inter_ids) / max(len(inter_ids), 1)
+    out["contact_001"] = sum(c1[i] for i in inter_ids) / max(len(inter_ids), 1)
+    out["foot_skate"] = metrics.foot_skate(joints)
+    out["jerk"] = float((joints[:, 3:] - 3 * joints[:, 2:-1] + 3 * joints[:, 1:-2] - joints[:, :-3]).norm(dim=-1).mean())
+    if prior is not None:
+        out["fd_static"] = fd_static(prior, rot6d, data["rot6d"])
+        if recon_rot6d is not None:
+            out["fd_static_recon"] = fd_static(prior, rot6d, recon_rot6d)
+    return out
+
+
+@torch.no_grad()
+def diversity(root, rot6d, cases: int, k: int) -> dict:
+    """APD on joints and on markers of ``cases * k`` motions (k in a row share their inputs)."""
+    j, mk = bodies(root, rot6d)
+    T = root.shape[1]
+    return dict(apd=metrics.apd(j.view(cases, k, T, -1, 3)), apd_markers=metrics.apd(mk.view(cases, k, T, -1, 3)))
 
 
 @torch.no_grad()
 def evaluate_gpt(gpt: PurposerGPT, vq: MotionVQ, ds, split: str = "test", first_pose: bool = True,
                  apd_cases: int = 10, apd_k: int = 20, seed: int = 0, temperature: float = 1.0, top_k=None,
-                 idx: torch.Tensor | None = None) -> dict:
-    """NLL, path and target errors, physics and APD of samples, one per test clip (K=20 for APD)."""
+                 idx: torch.Tensor | None = None, prior=None, max_clips: int | None = None,
+                 return_samples: bool = False) -> dict:
+    """NLL, path and target errors, physics and APD of samples, one per test clip (K=20 for APD).
+
+    ``first_pose``: condition on the first latent step (the first 2 frames), and leave it out of
+    the NLL; ``prior``: a ``pose_prior.PoseVAE`` for FD_static against the split's real frames;
+    ``max_clips``: evaluate on that many clips, evenly spread over the split.
+    """
+    if apd_k < 2:
+        raise ValueError(f"APD needs apd_k >= 2 samples per case, got {apd_k}")
     gpt.eval(), vq.eval()
     data = ds.splits[split]
     idx = encode_split(vq, data) if idx is None else idx
+    clips = torch.arange(len(idx))
+    if max_clips is not None and max_clips < len(idx):
+        clips = torch.linspace(0, len(idx) - 1, max_clips).round().long().unique()
+    data = {k: v[clips] for k, v in data.items()}
+    idx = idx[clips]
     steps = idx.shape[1]
     cond = conditions_from_split(data, steps)
     dev = next(gpt.parameters()).device
@@ -63,22 +144,27 @@ def evaluate_gpt(gpt: PurposerGPT, vq: MotionVQ, ds, split: str = "test", first_
                             observed=None if observed is None else observed[s:s + 256],
                             temperature=temperature, top_k=top_k).cpu() for s in range(0, len(idx), 256)])
     root, rot6d = decode(vq, smp)
-    joints = motion_joints(root, rot6d)
-    out["path_err_cm"] = 100 * float(metrics.path_error(root, cond.path).mean())
-    out["target_err_cm"] = 100 * float(metrics.target_error(joints, data["joints"][:, -1]).mean())
-    inter = torch.isin(data["action"], torch.tensor(INTERACTIONS))
-    out["target_err_cm_interactions"] = 100 * float(metrics.target_error(joints[inter], data["joints"][inter, -1]).mean())
-    walk = data["action"] == ACTIONS.index("walk")
-    out["path_err_cm_walk"] = 100 * float(metrics.path_error(root[walk], cond.path[walk]).mean())
-    nonc, cont = physics(ds, split, range(len(idx)), root, rot6d)
-    out["noncollision"] = sum(nonc) / len(nonc)
-    inter_ids = inter.nonzero().flatten().tolist()
-    out["contact_002"] = sum(cont[i] for i in inter_ids) / max(len(inter_ids), 1)
+    recon = decode(vq, idx)[1] if prior is not None else None
+    out.update(motion_metrics(ds, split, data, root, rot6d, cond.path, prior, recon))
     # diversity: K samples with exactly the same inputs
-    cases = torch.linspace(0, len(idx) - 1, apd_cases).long()
+    apd_cases = min(apd_cases, len(idx))
+    cases = torch.linspace(0, len(idx) - 1, apd_cases).round().long()
     many = sample(gpt, cond.index(cases), k=apd_k, seed=seed + 1, observed=None if observed is None else observed[cases],
                   temperature=temperature, top_k=top_k).cpu()
     r, q = decode(vq, many)
-    out["apd"] = metrics.apd(motion_joints(r, q).view(apd_cases, apd_k, *r.shape[1:2], -1, 3))
+    out.update(diversity(r, q, apd_cases, apd_k))
     out["samples"] = len(idx)
+    if return_samples:
+        out["_samples"] = dict(root=root, rot6d=rot6d, clips=clips, apd_root=r, apd_rot6d=q, apd_clips=clips[cases],
+                               recon_rot6d=recon)
     return out
+
+
+class _SplitView:
+    """A dataset whose splits are replaced (a subset of clips), sharing its scenes."""
+
+    def __init__(self, ds, splits):
+        self._ds, self.splits = ds, splits
+
+    def scene(self, i):
+        return self._ds.scene(i)

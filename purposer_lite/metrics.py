@@ -9,7 +9,13 @@ All functions take torch tensors, batch-first, and validate their input:
   (0.02 m, HUMANISE; 0.01 m for PROX tables) [52];
 - ``path_error``: XY distance between the root and the conditioning path at each latent step;
 - ``target_error``: mean per-joint distance between the final frame and the target pose;
-- ``foot_skate``: in ``data_synth.stats``.
+- ``nll``: negative log-likelihood of indices under per-book logits (nats per index);
+- ``frechet_distance``: the Frechet distance between two feature sets (Gaussian fit, scipy's
+  matrix square root) [20]; ``pose_prior.fd_static`` applies it to per-frame pose features
+  from our VPoser stand-in (FD_static);
+- ``foot_skate``: mean horizontal speed of foot joints near the floor (no contact labels
+  needed, so it applies to generated motion); ``data_synth.stats.foot_skate`` is the
+  labelled ground-truth version.
 """
 from __future__ import annotations
 
@@ -21,9 +27,17 @@ def _finite(name, x):
         raise ValueError(f"{name} contains NaN or inf values")
 
 
-def apd(samples: torch.Tensor) -> float:
+def apd(samples) -> float:
     """Average pairwise distance (metres) of point sets: ``(K, T, P, 3)`` for one case, or
-    ``(cases, K, T, P, 3)``. Each pose is flattened to one vector of ``3 P`` numbers."""
+    ``(cases, K, T, P, 3)``, or a list of per-case ``(K, T, P, 3)`` tensors (same K each).
+    Each pose is flattened to one vector of ``3 P`` numbers."""
+    if isinstance(samples, (list, tuple)):
+        if not samples:
+            raise ValueError("APD of an empty list of cases")
+        shapes = {tuple(s.shape) for s in samples}
+        if len(shapes) > 1:
+            raise ValueError(f"APD cases must have the same number of samples and shape, got {sorted(shapes)}")
+        samples = torch.stack(list(samples))
     if samples.dim() == 4:
         samples = samples[None]
     if samples.dim() != 5 or samples.shape[-1] != 3:
@@ -82,3 +96,66 @@ def target_error(joints: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
         raise ValueError(f"target pose must be {tuple(joints[:, -1].shape)}, got {tuple(target.shape)}")
     _finite("joints", joints), _finite("target", target)
     return (joints[:, -1] - target).norm(dim=-1).mean(-1)
+
+
+def nll(logits: torch.Tensor, idx: torch.Tensor, mask: torch.Tensor | None = None) -> float:
+    """Mean negative log-likelihood (nats per index) of ``idx (B, T, G)`` under per-book
+    ``logits (B, T, G, K)``; ``mask (B, T)`` keeps only some steps (e.g. after an observed past)."""
+    if logits.dim() != 4 or logits.shape[:3] != idx.shape:
+        raise ValueError(f"logits (B, T, G, K) must match indices (B, T, G): got {tuple(logits.shape)} "
+                         f"and {tuple(idx.shape)}")
+    _finite("logits", logits)
+    K = logits.shape[-1]
+    if idx.numel() and (idx.min() < 0 or idx.max() >= K):
+        raise ValueError(f"indices must be in [0, {K}), got range [{int(idx.min())}, {int(idx.max())}]")
+    ce = torch.nn.functional.cross_entropy(logits.flatten(0, 2).float(), idx.flatten(), reduction="none").view(idx.shape)
+    if mask is not None:
+        if mask.shape != idx.shape[:2]:
+            raise ValueError(f"mask must be (B, T) = {tuple(idx.shape[:2])}, got {tuple(mask.shape)}")
+        ce = ce[mask]
+    if ce.numel() == 0:
+        raise ValueError("NLL of an empty set of indices")
+    return float(ce.mean())
+
+
+def frechet_distance(a: torch.Tensor, b: torch.Tensor) -> float:
+    """Frechet distance between Gaussians fitted to feature sets ``a (N, D)`` and ``b (M, D)``:
+    ``|mu_a - mu_b|^2 + tr(S_a + S_b - 2 (S_a S_b)^(1/2))``, the FID formula [20]."""
+    import numpy as np
+    from scipy import linalg
+
+    a, b = torch.as_tensor(a), torch.as_tensor(b)
+    if a.dim() != 2 or b.dim() != 2:
+        raise ValueError(f"feature sets must be (N, D), got {tuple(a.shape)} and {tuple(b.shape)}")
+    if a.shape[1] != b.shape[1]:
+        raise ValueError(f"feature sets have different widths: {a.shape[1]} and {b.shape[1]}")
+    if len(a) < 2 or len(b) < 2:
+        raise ValueError(f"a Frechet distance needs at least 2 samples per set, got {len(a)} and {len(b)}")
+    _finite("features a", a), _finite("features b", b)
+    x, y = a.double().numpy(), b.double().numpy()
+    mu1, mu2 = x.mean(0), y.mean(0)
+    s1, s2 = np.atleast_2d(np.cov(x, rowvar=False)), np.atleast_2d(np.cov(y, rowvar=False))
+    covmean = linalg.sqrtm(s1 @ s2)
+    if not np.isfinite(covmean).all():                       # singular product: regularise, as FID code does
+        eps = 1e-6 * np.eye(len(s1))
+        covmean = linalg.sqrtm((s1 + eps) @ (s2 + eps))
+    covmean = np.real(covmean)
+    return float(max(((mu1 - mu2) ** 2).sum() + np.trace(s1 + s2 - 2 * covmean), 0.0))
+
+
+def foot_skate(joints: torch.Tensor, fps: int = 30, heights=(0.09, 0.04)) -> float:
+    """Mean horizontal speed (m/s) of the ankle and toe joints over consecutive frames in which
+    the joint stays low (ankle below ``heights[0]``, toe below ``heights[1]`` m: 1 cm above their
+    height when standing, 0.08 and 0.03 m). A planted foot should not slide. ``joints (B, T, J, 3)``;
+    returns 0 when no foot is ever that low."""
+    from data_synth.stats import FOOT_JOINTS
+
+    if joints.dim() != 4 or joints.shape[-1] != 3 or joints.shape[1] < 2:
+        raise ValueError(f"joints must be (B, T >= 2, J, 3), got {tuple(joints.shape)}")
+    _finite("joints", joints)
+    ids = [j for pair in FOOT_JOINTS for j in pair]             # ankle, toe, ankle, toe
+    limit = torch.tensor([heights[0], heights[1]] * 2)
+    f = joints[:, :, ids]                                        # (B, T, 4, 3)
+    low = (f[:, 1:, :, 2] < limit) & (f[:, :-1, :, 2] < limit)
+    v = (f[:, 1:, :, :2] - f[:, :-1, :, :2]).norm(dim=-1) * fps
+    return float(v[low].mean()) if low.any() else 0.0

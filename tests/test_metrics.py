@@ -61,3 +61,71 @@ def test_path_and_target_error_known_answers():
         metrics.path_error(root, path[:, :3])
     with pytest.raises(ValueError, match="target pose must be"):
         metrics.target_error(joints, target[:, :21])
+
+
+def test_apd_cases_with_mismatched_sample_counts():
+    with pytest.raises(ValueError, match="same number of samples"):
+        metrics.apd([torch.zeros(5, 4, 3, 3), torch.zeros(6, 4, 3, 3)])
+    with pytest.raises(ValueError, match="empty"):
+        metrics.apd([])
+    two = [torch.stack([torch.zeros(5, 4, 3), torch.ones(5, 4, 3)])] * 3
+    assert metrics.apd(two) == pytest.approx(math.sqrt(12), rel=1e-5)
+
+
+def test_frechet_distance_known_answers():
+    g = torch.Generator().manual_seed(0)
+    a = torch.randn(4000, 3, generator=g)
+    assert metrics.frechet_distance(a, a) == pytest.approx(0.0, abs=1e-6)
+    # a shifted copy: the covariances are equal, FD = |shift|^2 exactly
+    assert metrics.frechet_distance(a, a + torch.tensor([3.0, 0.0, 4.0])) == pytest.approx(25.0, rel=1e-6)
+    # scaled by 2 (same mean): FD = tr(S + 4S - 2 * 2S) = tr(S)
+    S = torch.cov(a.T.double())
+    assert metrics.frechet_distance(a, 2 * a) == pytest.approx(float(S.trace()), rel=1e-3)
+    # two independent samples of one Gaussian are close, a wider one is not
+    b = torch.randn(4000, 3, generator=g)
+    assert metrics.frechet_distance(a, b) < 0.02 < metrics.frechet_distance(a, 1.5 * b)
+
+
+@pytest.mark.parametrize("a,b,msg", [(torch.zeros(10, 3), torch.zeros(10, 4), "different widths"),
+                                     (torch.zeros(1, 3), torch.zeros(10, 3), "at least 2"),
+                                     (torch.zeros(0, 3), torch.zeros(10, 3), "at least 2"),
+                                     (torch.full((10, 3), math.nan), torch.zeros(10, 3), "NaN"),
+                                     (torch.zeros(10), torch.zeros(10), "must be")])
+def test_frechet_distance_bad_input(a, b, msg):
+    with pytest.raises(ValueError, match=msg):
+        metrics.frechet_distance(a, b)
+
+
+def test_nll_known_answers():
+    K = 16
+    idx = torch.randint(0, K, (2, 5, 3))
+    assert metrics.nll(torch.zeros(2, 5, 3, K), idx) == pytest.approx(math.log(K), rel=1e-6)   # uniform
+    sure = torch.nn.functional.one_hot(idx, K).float() * 50
+    assert metrics.nll(sure, idx) == pytest.approx(0.0, abs=1e-6)
+    half = torch.zeros(2, 5, 3, K)
+    half[:, 2:] = sure[:, 2:]
+    mask = torch.zeros(2, 5, dtype=torch.bool)
+    mask[:, :2] = True
+    assert metrics.nll(half, idx, mask) == pytest.approx(math.log(K), rel=1e-6)
+    for bad, msg in [((torch.zeros(2, 5, 3, K), idx[:, :4]), "must match"),
+                     ((torch.zeros(2, 5, 3, K), idx + K), r"in \[0, 16\)"),
+                     ((torch.zeros(2, 5, 3, K), idx, torch.zeros(2, 5, dtype=torch.bool)), "empty"),
+                     ((torch.full((2, 5, 3, K), math.nan), idx), "NaN")]:
+        with pytest.raises(ValueError, match=msg):
+            metrics.nll(*bad)
+
+
+def test_foot_skate_known_answers():
+    from data_synth.stats import FOOT_JOINTS
+
+    j = torch.zeros(1, 10, 22, 3)
+    j[..., 2] = 1.0                                      # everything in the air
+    ankle, toe = FOOT_JOINTS[0]
+    j[:, :, ankle, 2], j[:, :, toe, 2] = 0.08, 0.03      # the left foot planted
+    assert metrics.foot_skate(j) == pytest.approx(0.0)
+    j[:, :, [ankle, toe], 0] = torch.arange(10.0)[None, :, None] * 0.01   # sliding 1 cm a frame = 0.3 m/s
+    assert metrics.foot_skate(j, fps=30) == pytest.approx(0.3, rel=1e-5)
+    j[:, :, [ankle, toe], 2] = 0.5                                          # lifted: sliding in the air is walking
+    assert metrics.foot_skate(j) == 0.0
+    with pytest.raises(ValueError, match="T >= 2"):
+        metrics.foot_skate(j[:, :1])

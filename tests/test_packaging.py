@@ -36,9 +36,31 @@ def test_environment_matches_pyproject():
 
 
 def test_notebooks_are_stripped():
+    """Stripped, except the reference outputs that nbval compares for ``# NBVAL_CHECK_OUTPUT`` cells."""
+    from nbstrip import MARK, problems
+
     nbs = sorted((ROOT / "notebooks").glob("*.ipynb"))
+    assert len(nbs) >= 9
+    checked = 0
     for nb in nbs:
+        data = json.loads(nb.read_text())
+        assert problems(data) == [], f"{nb.name}: {problems(data)} (run python tests/nbstrip.py {nb})"
+        checked += sum("".join(c["source"]).lstrip().startswith(MARK) for c in data["cells"] if c["cell_type"] == "code")
+    assert checked >= 5, "nbval checks too few outputs"
+
+
+def test_notebooks_teach_and_stay_thin():
+    """Each opens with what you will learn, the paper section and the package files, ends with
+    experiments to try, and defines no nn.Module or training loop of its own."""
+    for nb in sorted((ROOT / "notebooks").glob("*.ipynb")):
         cells = json.loads(nb.read_text())["cells"]
-        for c in cells:
-            if c["cell_type"] == "code":
-                assert not c.get("outputs") and c.get("execution_count") is None, f"{nb.name} has outputs"
+        text = "\n".join("".join(c["source"]) for c in cells if c["cell_type"] == "markdown")
+        first = "".join(cells[0]["source"])
+        assert cells[0]["cell_type"] == "markdown" and "What you will learn" in first, nb.name
+        assert re.search(r"Sec\. \d|Eq\. \d|Table \d|Fig\. \d", first), f"{nb.name}: no paper section in the intro"
+        assert re.search(r"`(purposer_lite|data_synth)/\w+\.py`", text), f"{nb.name}: links no package file"
+        assert re.search(r"(Experiments to try|Where next)", "".join(cells[-1]["source"])), f"{nb.name}: no experiments at the end"
+        code = "\n".join("".join(c["source"]) for c in cells if c["cell_type"] == "code")
+        assert not re.search(r"class \w+\((nn\.|torch\.nn\.)?Module\)", code), f"{nb.name} defines an nn.Module"
+        assert ".backward()" not in code and "optimizer.step" not in code and "opt.step" not in code, \
+            f"{nb.name} has a training loop of its own"

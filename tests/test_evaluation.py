@@ -1,0 +1,131 @@
+"""FD_static's pose prior, the post-processing optimisation (Table 2) and the experiments CLI."""
+import json
+import math
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from data_synth.dataset import clip_to_world
+from data_synth.stats import body_surface_from_motion
+from purposer_lite import metrics, post_optim
+from purposer_lite.pose_prior import PosePriorConfig, PoseVAE, fd_static, load_pose_prior, pretrained_pose_prior
+
+
+@pytest.fixture(scope="module")
+def prior(debug_dataset, tmp_path_factory):
+    import os
+
+    os.environ["PURPOSER_LITE_CACHE"] = str(tmp_path_factory.mktemp("cache"))
+    try:
+        model, info = pretrained_pose_prior(debug_dataset, PosePriorConfig(steps=150), progress=False)
+    finally:
+        del os.environ["PURPOSER_LITE_CACHE"]
+    return model, info
+
+
+def test_fd_static_known_answers(prior, debug_dataset):
+    model, _ = prior
+    rot = debug_dataset.train["rot6d"]
+    assert fd_static(model, rot, rot) == pytest.approx(0.0, abs=1e-6)
+    noisy = rot + 0.2 * torch.randn(rot.shape, generator=torch.Generator().manual_seed(0))
+    frames = rot.reshape(-1, 22, 6)[torch.randperm(rot.shape[0] * rot.shape[1], generator=torch.Generator().manual_seed(1))]
+    half = len(frames) // 2                                # two random halves of the same frames: close
+    assert fd_static(model, noisy, rot) > 10 * fd_static(model, frames[:half], frames[half:])
+    with pytest.raises(ValueError, match="rot6d must end in"):
+        fd_static(model, rot[..., :21, :], rot)
+    with pytest.raises(ValueError, match="NaN"):
+        fd_static(model, rot * math.nan, rot)
+
+
+def test_pose_prior_checkpoint_round_trip(prior, debug_dataset):
+    model, info = prior
+    again = load_pose_prior(info["path"])
+    x = debug_dataset.test["rot6d"][:2]
+    assert torch.equal(again.embed(x), model.embed(x))
+    assert isinstance(again, PoseVAE) and again.cfg == model.cfg
+
+
+def _sit_clip(ds):
+    d = ds.test if (ds.test["action"] == 1).any() else ds.train
+    split = "test" if d is ds.test else "train"
+    return split, int((d["action"] == 1).nonzero()[0])
+
+
+def test_batched_sdf_matches_the_scene_in_the_clip_frame(debug_dataset):
+    split, i = _sit_clip(debug_dataset)
+    d = debug_dataset.splits[split]
+    scene = debug_dataset.scene(int(d["scene_id"][i]))
+    pts = body_surface_from_motion(d["root"][i], d["rot6d"][i])[::8].reshape(1, -1, 3)
+    C, H, Y = post_optim._pad_boxes([post_optim.boxes_in_clip_frame(scene, d["frame"][i].tolist())])
+    ours = post_optim.batched_sdf(pts, C, H, Y)[0]
+    ref = scene.sdf(clip_to_world(pts[0], d["frame"][i].tolist()))
+    assert torch.allclose(ours, ref, atol=1e-4)
+
+
+def test_post_optimisation_removes_penetration_and_makes_contact(debug_dataset):
+    split, i = _sit_clip(debug_dataset)
+    d = debug_dataset.splits[split]
+    root, rot = d["root"][i:i + 1].clone(), d["rot6d"][i:i + 1].clone()
+    scene = debug_dataset.scene(int(d["scene_id"][i]))
+    frame, obj = d["frame"][i].tolist(), [int(d["object_id"][i])]
+
+    def physics(r, q):
+        pts = clip_to_world(body_surface_from_motion(r[0], q[0]), frame)
+        return float(metrics.noncollision(scene, pts).mean()), float(metrics.min_distance(scene, pts[-1:], obj)[0])
+
+    sunk = root.clone()
+    sunk[:, -20:, 2] -= 0.05                             # the last 20 frames sink 5 cm into the seat
+    n0, _ = physics(sunk, rot)
+    r, q, info = post_optim.optimise(debug_dataset, split, [i], sunk, rot, progress=False)
+    n1, dist1 = physics(r, q)
+    assert n1 > n0 and n1 > 0.99, (n0, n1)
+    assert abs(dist1) < 0.02
+    assert info["loss_after"]["coll"] < info["loss_before"]["coll"]
+    lifted = root.clone()
+    lifted[:, -10:, 2] += 0.04                           # floating 4 cm above: no contact
+    assert physics(lifted, rot)[1] > 0.02
+    r, q, _ = post_optim.optimise(debug_dataset, split, [i], lifted, rot, progress=False)
+    assert physics(r, q)[1] < 0.02
+    with pytest.raises(ValueError, match="clip ids"):
+        post_optim.optimise(debug_dataset, split, [i, i], root, rot, progress=False)
+    with pytest.raises(ValueError, match="NaN"):
+        post_optim.optimise(debug_dataset, split, [i], root * math.nan, rot, progress=False)
+
+
+def run(*args, env=None):
+    return subprocess.run([sys.executable, "-m", "purposer_lite.experiments", *args], capture_output=True, text=True,
+                          timeout=600, env=env)
+
+
+def test_experiments_cli_tiny_budget(debug_dataset_dir, tmp_path):
+    import os
+
+    env = dict(os.environ, PURPOSER_LITE_CACHE=str(tmp_path / "cache"))
+    r = run("table1", "--out", str(tmp_path / "out"), "--data", str(debug_dataset_dir), "--budget", "tiny", "--json", env=env)
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)
+    rows = res["rows"]
+    assert [row["row"] for row in rows] == list(range(1, 9))
+    for row in rows:
+        for key in ("nll", "apd_markers", "noncollision", "contact_002", "fd_static", "path_err_cm", "target_err_cm"):
+            assert math.isfinite(row[key]), (row["row"], key)
+        assert 0 <= row["noncollision"] <= 1 and row["apd_markers"] >= 0
+    assert rows[1]["train_seconds"] == 0.0                 # row 2 reuses row 1's model (first pose is a test-time choice)
+    assert (tmp_path / "out" / "table1.csv").read_text().count("\n") == 9
+    assert "| 8 |" in (tmp_path / "out" / "table1.md").read_text()
+    r = run("table2", "--out", str(tmp_path / "out"), "--data", str(debug_dataset_dir), "--budget", "tiny", "--json", env=env)
+    assert r.returncode == 0, r.stderr
+    rows = json.loads(r.stdout)["rows"]
+    assert [row["optim"] for row in rows] == [False, True]
+    assert rows[0]["nll"] == rows[1]["nll"]                # the optimisation does not touch the model
+    assert rows[1]["optim_seconds"] > 0
+
+
+def test_experiments_cli_bad_input(tmp_path):
+    for args, msg in [(("table1", "--out", str(tmp_path), "--data", str(tmp_path / "nope")), "no dataset directory"),
+                      (("table3", "--out", str(tmp_path)), "invalid choice"),
+                      (("table1", "--out", str(tmp_path), "--budget", "huge"), "invalid choice")]:
+        r = run(*args)
+        assert r.returncode != 0 and msg in r.stderr and "Traceback" not in r.stderr, r.stderr
