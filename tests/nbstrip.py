@@ -32,7 +32,7 @@ def clean_outputs(outputs):
             kept.append({"name": o["name"], "output_type": "stream", "text": o["text"]})
         elif o.get("output_type") in ("execute_result", "display_data") and "text/plain" in o.get("data", {}):
             kept.append({"data": {"text/plain": o["data"]["text/plain"]}, "metadata": {}, "output_type": o["output_type"],
-                         **({"execution_count": None} if o["output_type"] == "execute_result" else {})})
+                         **({"execution_count": o.get("execution_count")} if o["output_type"] == "execute_result" else {})})
     return kept
 
 
@@ -41,8 +41,12 @@ def strip(nb: dict) -> dict:
         cell.get("metadata", {}).pop("execution", None)
         if cell["cell_type"] != "code":
             continue
-        cell["execution_count"] = None
-        cell["outputs"] = clean_outputs(cell["outputs"]) if is_checked(cell) else []
+        if is_checked(cell):
+            # nbval refuses a reference output of a cell that was never run: keep a count
+            cell["outputs"] = clean_outputs(cell["outputs"])
+            cell["execution_count"] = cell.get("execution_count") or 1
+        else:
+            cell["outputs"], cell["execution_count"] = [], None
     nb.get("metadata", {}).pop("widgets", None)
     return nb
 
@@ -53,7 +57,7 @@ def problems(nb: dict) -> list[str]:
     for i, cell in enumerate(nb["cells"]):
         if cell["cell_type"] != "code":
             continue
-        if cell.get("execution_count") is not None:
+        if cell.get("execution_count") is not None and not is_checked(cell):
             out.append(f"cell {i} has an execution count")
         if is_checked(cell):
             if not cell["outputs"]:

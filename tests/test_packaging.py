@@ -64,3 +64,19 @@ def test_notebooks_teach_and_stay_thin():
         assert not re.search(r"class \w+\((nn\.|torch\.nn\.)?Module\)", code), f"{nb.name} defines an nn.Module"
         assert ".backward()" not in code and "optimizer.step" not in code and "opt.step" not in code, \
             f"{nb.name} has a training loop of its own"
+
+
+def test_nbval_compares_the_reference_outputs(tmp_path):
+    """The stored outputs are really checked: a wrong reference makes nbval fail."""
+    import subprocess
+    import sys
+
+    from nbstrip import is_checked
+
+    nb = json.loads((ROOT / "notebooks" / "01_synthetic_scenes.ipynb").read_text())
+    cell = next(c for c in nb["cells"] if is_checked(c))
+    cell["outputs"][0]["text"][0] = "room 9.99 m x 9.99 m\n"
+    (tmp_path / "wrong.ipynb").write_text(json.dumps(nb))
+    r = subprocess.run([sys.executable, "-m", "pytest", "--nbval-lax", "-q", "-p", "no:cacheprovider", "wrong.ipynb"],
+                       cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert r.returncode != 0 and "9.99" in r.stdout, r.stdout[-2000:]
