@@ -176,10 +176,17 @@ class MotionViewer:
             children.append(p3.Mesh(geometry=g, material=p3.MeshLambertMaterial(color=colors[k % len(colors)])))
             self._geoms.append(g)
         centre = self._focus(scene, frame)
-        cam = p3.PerspectiveCamera(position=[centre[0] - 3.5, centre[1] - 4.5, 4.0], up=[0, 0, 1], fov=45,
-                                   aspect=width / height, children=[])
-        self.controls = p3.OrbitControls(controlling=cam, target=[float(centre[0]), float(centre[1]), 0.5])
-        self.scene3d = p3.Scene(children=children, background="#f4f4f0")
+        # The camera orbits the world origin: pythreejs' OrbitControls aims the camera at (0, 0, 0) when
+        # it is created and only looks at its `target` after the first drag (pythreejs issue #308), so
+        # the room is shifted to put the point of interest at the origin instead.
+        focus = [float(centre[0]), float(centre[1]), 0.5]
+        lights, things = children[:2], children[2:]
+        self.content = p3.Group(children=things, position=[-v for v in focus])
+        eye = [-3.5, -4.5, 3.5]
+        cam = p3.PerspectiveCamera(position=eye, up=[0, 0, 1], fov=45, aspect=width / height, children=[],
+                                   quaternion=look_at_quaternion(eye, [0.0, 0.0, 0.0]))
+        self.controls = p3.OrbitControls(controlling=cam, target=[0.0, 0.0, 0.0])
+        self.scene3d = p3.Scene(children=lights + [self.content], background="#f4f4f0")
         self.renderer = p3.Renderer(camera=cam, scene=self.scene3d, controls=[self.controls], width=width,
                                     height=height, antialias=True)
         self.slider = w.IntSlider(value=0, min=0, max=self.T - 1, description="frame", continuous_update=True)
@@ -207,6 +214,19 @@ class MotionViewer:
         from IPython.display import display
 
         display(self.widget)
+
+
+def look_at_quaternion(eye, target, up=(0.0, 0.0, 1.0)) -> tuple:
+    """The three.js camera orientation ``(x, y, z, w)`` that looks from ``eye`` at ``target``
+    with ``up`` pointing up (a camera looks down its local -z axis, local +y up)."""
+    from scipy.spatial.transform import Rotation
+
+    z = np.asarray(eye, float) - np.asarray(target, float)
+    z /= np.linalg.norm(z)
+    x = np.cross(up, z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    return tuple(float(v) for v in Rotation.from_matrix(np.stack([x, y, z], 1)).as_quat())
 
 
 def _hex_rgb(h: str):

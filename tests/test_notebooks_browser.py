@@ -33,20 +33,28 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.fixture(scope="module")
-def lab(tmp_path_factory):
+@pytest.fixture
+def lab(tmp_path_factory):         # one server per notebook: no workspace shared between the two
     need_browser()
     root = tmp_path_factory.mktemp("lab")
     for nb in ("02_synthetic_motion.ipynb", "05_conditioning_in_context.ipynb"):
         shutil.copy(ROOT / "notebooks" / nb, root / nb)
     port, token = free_port(), secrets.token_hex(16)
+    settings = root / ".settings"
+    # every cell stays in the page (no windowing), and no news pop-up over the notebook
+    for ext, name, value in [("notebook-extension", "tracker", '{"windowingMode": "none"}'),
+                             ("apputils-extension", "notification", '{"fetchNews": "false"}')]:
+        (settings / "@jupyterlab" / ext).mkdir(parents=True, exist_ok=True)
+        (settings / "@jupyterlab" / ext / f"{name}.jupyterlab-settings").write_text(value)
     env = dict(os.environ, JUPYTER_CONFIG_DIR=str(root / ".jupyter"), JUPYTER_RUNTIME_DIR=str(root / ".runtime"),
+               JUPYTERLAB_SETTINGS_DIR=str(settings), JUPYTERLAB_WORKSPACES_DIR=str(root / ".workspaces"),
                MPLBACKEND="module://matplotlib_inline.backend_inline")
     log = open(root / "lab.log", "w")
     proc = subprocess.Popen([sys.executable, "-m", "jupyter", "lab", "--no-browser", "--ServerApp.ip=127.0.0.1",
                              f"--ServerApp.port={port}", "--ServerApp.port_retries=0",
                              f"--IdentityProvider.token={token}", f"--ServerApp.root_dir={root}",
-                             "--LabApp.news_url=", "--LabApp.check_for_updates_class=jupyterlab.NeverCheckForUpdate"],
+                             "--LabApp.news_url=", "--LabApp.check_for_updates_class=jupyterlab.NeverCheckForUpdate",
+                             *(["--allow-root"] if os.geteuid() == 0 else [])],
                             stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
     base = f"http://127.0.0.1:{port}"
     try:
@@ -62,11 +70,12 @@ def lab(tmp_path_factory):
             pytest.fail("JupyterLab did not start in 60 s")
         yield base, token
     finally:
-        os.killpg(proc.pid, signal.SIGTERM)          # the server and its kernels, by the PID we started
-        try:
-            proc.wait(20)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGTERM)          # the server and its kernels, by the PID we started
+            try:
+                proc.wait(20)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
         log.close()
 
 
@@ -95,27 +104,42 @@ def run_notebook_in_lab(pw, base, token, name, tmp, timeout_s):
         page = ctx.new_page()
         page.goto(f"{base}/lab/tree/{name}?token={token}")
         page.wait_for_selector(".jp-NotebookPanel .jp-Cell", timeout=90_000)
+        page.locator(".jp-NotebookPanel .jp-Cell").first.click()          # focus the notebook
         page.wait_for_selector(".jp-Notebook-ExecutionIndicator[data-status='idle']", timeout=90_000)
+        page.wait_for_timeout(2000)
+        dialog = page.locator(".jp-Dialog button.jp-mod-accept")      # "Select Kernel", if JupyterLab asks
+        if dialog.count():
+            dialog.first.click()
+            page.wait_for_selector(".jp-Notebook-ExecutionIndicator[data-status='idle']", timeout=90_000)
         # Run > Run All Cells, through the menu bar like a user
-        page.click("text=Run", timeout=30_000)
-        page.click("text=Run All Cells", timeout=30_000)
+        page.get_by_role("menuitem", name="Run", exact=True).click(timeout=30_000)
+        page.get_by_role("menuitem", name="Run All Cells", exact=True).click(timeout=30_000)
         t0 = time.time()
         page.wait_for_timeout(3000)
         while True:
-            busy = page.evaluate("""() => [...document.querySelectorAll('.jp-InputPrompt')]
-                                         .some(e => e.textContent.includes('*'))""")
-            if not busy:
+            # done when every code cell shows an execution count: no [*] (running) and no [ ] (not run)
+            busy = page.evaluate("""() => [...document.querySelectorAll('.jp-CodeCell .jp-InputPrompt')]
+                                         .some(e => /\\[[ *]?\\]/.test(e.textContent))""")
+            idle = page.locator(".jp-Notebook-ExecutionIndicator[data-status='idle']").count() > 0
+            if not busy and idle:
                 break
             if time.time() - t0 > timeout_s:
                 page.screenshot(path=str(ARTIFACTS / f"{name}-timeout.png"), full_page=True)
                 pytest.fail(f"{name} still running after {timeout_s} s")
             page.wait_for_timeout(2000)
         seconds = time.time() - t0
-        errors = page.evaluate("""() => [...document.querySelectorAll('.jp-RenderedText[data-mime-type="application/vnd.jupyter.stderr"]')]
-                                        .map(e => e.textContent).filter(t => t.includes('Error') || t.includes('Traceback'))""")
+        errors = page.evaluate("""() => [...document.querySelectorAll(
+                '[data-mime-type="application/vnd.jupyter.error"], [data-mime-type="application/vnd.jupyter.stderr"]')]
+            .map(e => e.textContent).filter(t => /Error|Traceback/.test(t))""")
+        if errors:
+            page.screenshot(path=str(ARTIFACTS / f"{name}-error.png"), full_page=True)
         assert not errors, f"{name}: a cell raised: {errors[0][:1500]}"
-        canvas = page.locator(".jp-OutputArea-output canvas").first
-        canvas.wait_for(timeout=60_000)
+        canvas = page.locator(".jp-OutputArea-output canvas >> visible=true").first
+        try:
+            canvas.wait_for(timeout=60_000)
+        except Exception:
+            page.screenshot(path=str(ARTIFACTS / f"{name}-no-canvas.png"), full_page=True)
+            raise
         canvas.scroll_into_view_if_needed()
         page.wait_for_timeout(1500)
         before = canvas.evaluate(CANVAS_STATS)
