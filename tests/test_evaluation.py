@@ -15,13 +15,11 @@ from purposer_lite.pose_prior import PosePriorConfig, PoseVAE, fd_static, load_p
 
 @pytest.fixture(scope="module")
 def prior(debug_dataset, tmp_path_factory):
-    import os
-
-    os.environ["PURPOSER_LITE_CACHE"] = str(tmp_path_factory.mktemp("cache"))
-    try:
+    # a private cache, and the caller's PURPOSER_LITE_CACHE restored afterwards (the notebooks run later
+    # in the same pytest process and must find the cache that .ci/run chose)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("PURPOSER_LITE_CACHE", str(tmp_path_factory.mktemp("cache")))
         model, info = pretrained_pose_prior(debug_dataset, PosePriorConfig(steps=150), progress=False)
-    finally:
-        del os.environ["PURPOSER_LITE_CACHE"]
     return model, info
 
 
