@@ -36,17 +36,16 @@ def test_environment_matches_pyproject():
 
 
 def test_notebooks_are_stripped():
-    """Stripped, except the reference outputs that nbval compares for ``# NBVAL_CHECK_OUTPUT`` cells."""
-    from nbstrip import MARK, problems
+    from nbstrip import problems
 
     nbs = sorted((ROOT / "notebooks").glob("*.ipynb"))
     assert len(nbs) >= 9
-    checked = 0
+    checks = 0
     for nb in nbs:
         data = json.loads(nb.read_text())
         assert problems(data) == [], f"{nb.name}: {problems(data)} (run python tests/nbstrip.py {nb})"
-        checked += sum("".join(c["source"]).lstrip().startswith(MARK) for c in data["cells"] if c["cell_type"] == "code")
-    assert checked >= 5, "nbval checks too few outputs"
+        checks += sum("".join(c["source"]).count("\nassert ") for c in data["cells"] if c["cell_type"] == "code")
+    assert checks >= 8, "too few deterministic values are checked in the notebooks"
 
 
 def test_notebooks_teach_and_stay_thin():
@@ -66,17 +65,15 @@ def test_notebooks_teach_and_stay_thin():
             f"{nb.name} has a training loop of its own"
 
 
-def test_nbval_compares_the_reference_outputs(tmp_path):
-    """The stored outputs are really checked: a wrong reference makes nbval fail."""
+def test_nbval_fails_on_a_wrong_value(tmp_path):
+    """The notebooks' checks are real: a wrong expected value makes nbval fail."""
     import subprocess
     import sys
 
-    from nbstrip import is_checked
-
     nb = json.loads((ROOT / "notebooks" / "01_synthetic_scenes.ipynb").read_text())
-    cell = next(c for c in nb["cells"] if is_checked(c))
-    cell["outputs"][0]["text"][0] = "room 9.99 m x 9.99 m\n"
+    cell = next(c for c in nb["cells"] if "assert (round(scene.size[0], 2)" in "".join(c["source"]))
+    cell["source"] = [line.replace("(4.82, 5.26)", "(9.99, 9.99)") for line in cell["source"]]
     (tmp_path / "wrong.ipynb").write_text(json.dumps(nb))
     r = subprocess.run([sys.executable, "-m", "pytest", "--nbval-lax", "-q", "-p", "no:cacheprovider", "wrong.ipynb"],
                        cwd=tmp_path, capture_output=True, text=True, timeout=300)
-    assert r.returncode != 0 and "9.99" in r.stdout, r.stdout[-2000:]
+    assert r.returncode != 0 and "AssertionError" in r.stdout, r.stdout[-2000:]
