@@ -3,6 +3,7 @@
     python -m purposer_lite.bench vq --data DIR --json       # stage 1: train + reconstruct
     python -m purposer_lite.bench gpt --data DIR --json      # stage 2: both configurations, sampled metrics
     python -m purposer_lite.bench sample --json              # KV-cache speed
+    python -m purposer_lite.bench long --json                # long-term chains: per-segment errors
 """
 from __future__ import annotations
 
@@ -90,7 +91,7 @@ def bench_sample(args) -> dict:
     mask[:, -1] = True
     cond = Conditions(points=torch.randn(1, 512, 3), point_labels=torch.randint(0, 8, (1, 512)),
                       action=torch.tensor([1]), target=torch.randn(1, T, TARGET_DIM) * mask[..., None],
-                      target_mask=mask)
+                      target_mask=mask, target_codes=torch.randint(0, cfg.codes, (1, T, cfg.groups)) * mask[..., None])
     first = torch.randint(0, cfg.codes, (1, 1, cfg.groups))
 
     def run(cache):
@@ -106,6 +107,76 @@ def bench_sample(args) -> dict:
     return dict(sample_seconds_cached=round(cached, 4), sample_seconds_nocache=round(nocache, 4),
                 speedup=round(nocache / cached, 2), k=args.k, frames=frames, repeats=args.repeats,
                 threads=torch.get_num_threads(), includes="sampling 32 latent steps + decoding to 64 frames")
+
+
+LONG_COMMANDS = ("sit:chair,sit:couch,lie:couch", "sit:chair,lie:bed", "lie:bed,sit:chair", "sit:couch,sit:chair",
+                 "lie:couch,sit:chair", "sit:bed,lie:bed")
+
+
+def bench_long(args) -> dict:
+    """Long-term motions (Sec. 3.5) for several command lists in test rooms, with the demo's models:
+    per-segment path / target errors by kind, seam jumps, contact, time."""
+    import statistics
+    import time
+
+    import numpy as np
+
+    from data_synth.actions import generate_clip
+    from data_synth.dataset import load, load_or_build
+    from data_synth.navigation import OccupancyGrid
+
+    from .demo import motion_report, pick_scene
+    from .gpt import GPTConfig
+    from .long_term import CommandError, generate_long_term, handover_offsets, parse_commands
+    from .targets import pretrained_targets
+    from .train_gpt import GPTTrainConfig, pretrained_gpt
+    from .train_vq import pretrained_vq
+
+    ds = load(args.data) if args.data else load_or_build("tiny", progress=not args.json)
+    vq, vinfo = pretrained_vq(ds, progress=not args.json)
+    gpts = {n: pretrained_gpt(ds, vq, vinfo["path"], getattr(GPTConfig, n)(), GPTTrainConfig(), progress=not args.json,
+                              desc=n)[0] for n in ("locomotion", "interaction")}
+    targets, _ = pretrained_targets(ds, progress=not args.json)
+    handover = handover_offsets(ds)
+    runs, errs, seconds = [], {}, []
+    for i in range(args.lists):
+        commands, seed = LONG_COMMANDS[i % len(LONG_COMMANDS)], args.seed + i
+        cmds = parse_commands(commands)
+        try:
+            scene = pick_scene(ds, cmds, seed)
+        except CommandError:
+            continue
+        start = generate_clip(scene, OccupancyGrid(scene), "idle", np.random.default_rng(seed), frames=8)
+        torch.manual_seed(seed)
+        t0 = time.perf_counter()
+        motion = generate_long_term(scene, cmds, vq, gpts["locomotion"], gpts["interaction"], targets,
+                                    start=(start.root[:2], start.rot6d[:2]), seed=seed, candidates=args.candidates,
+                                    handover=handover)
+        seconds.append(time.perf_counter() - t0)
+        rep = motion_report(ds, scene, motion)
+        for s in rep["segments"]:
+            if "path_err_cm" in s:
+                errs.setdefault("path_walk", []).append(s["path_err_cm"])
+            if "target_err_cm" in s:
+                errs.setdefault(f"target_{s['action']}", []).append(s["target_err_cm"])
+        runs.append(dict(commands=commands, seed=seed, scene_id=scene.id, seam_jump_ratio=rep["seam_jump_ratio"],
+                         contact=rep["contact"], noncollision=rep["noncollision"], segments=len(rep["segments"])))
+    if not runs:
+        raise ValueError("no test room can carry out any of the command lists")
+    bound = {"path_walk": 10.0}
+    summary = {k: dict(mean=round(statistics.mean(v), 2), median=round(statistics.median(v), 2), max=round(max(v), 2),
+                       n=len(v), within_bound=round(sum(x <= bound.get(k, 8.0) for x in v) / len(v), 3))
+               for k, v in sorted(errs.items())}
+    all_t = [x for k, v in errs.items() if k.startswith("target_") for x in v]
+    contacts = [r["contact"] for r in runs if r["contact"] is not None]
+    return dict(lists=len(runs), candidates=args.candidates,
+                path_err_cm_mean=summary.get("path_walk", {}).get("mean"), path_err_cm_max=summary.get("path_walk", {}).get("max"),
+                target_err_cm_mean=round(statistics.mean(all_t), 2), target_err_cm_max=round(max(all_t), 2),
+                seam_jump_ratio_max=max(r["seam_jump_ratio"] for r in runs),
+                contact=round(statistics.mean(contacts), 3) if contacts else None,
+                noncollision=round(statistics.mean(r["noncollision"] for r in runs), 4),
+                generate_seconds_median=round(statistics.median(seconds), 2), by_kind=summary, runs=runs,
+                bounds_cm=dict(path=10.0, target=8.0))
 
 
 def main(argv=None) -> int:
@@ -126,7 +197,15 @@ def main(argv=None) -> int:
     sp.add_argument("--repeats", type=int, default=5)
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--json", action="store_true")
+    lp = sub.add_parser("long", help="long-term chains in test rooms: per-segment path and target errors")
+    lp.add_argument("--data", default=None, help="dataset directory (default: the tiny preset, built if missing)")
+    lp.add_argument("--lists", type=int, default=6, help="command lists to run (cycling through a fixed set)")
+    lp.add_argument("--candidates", type=int, default=8, help="samples per clip, the best one is kept")
+    lp.add_argument("--seed", type=int, default=0)
+    lp.add_argument("--json", action="store_true")
     a = p.parse_args(argv)
+    if a.cmd == "long" and (a.lists < 1 or a.candidates < 1):
+        p.error("--lists and --candidates must be >= 1")
     if a.cmd == "sample" and (a.k < 1 or a.repeats < 1):
         p.error("--k and --repeats must be >= 1")
     if getattr(a, "steps", None) is not None and a.steps < 1:
@@ -135,7 +214,7 @@ def main(argv=None) -> int:
 
     from .checkpoint import CheckpointError
     try:
-        out = {"vq": bench_vq, "gpt": bench_gpt, "sample": bench_sample}[a.cmd](a)
+        out = {"vq": bench_vq, "gpt": bench_gpt, "sample": bench_sample, "long": bench_long}[a.cmd](a)
     except (DatasetError, CheckpointError, ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1

@@ -8,7 +8,11 @@
 - ``path (B, T', 2)``: the 2D root path, one point per latent step, ``c_p = (W_p (x_t, y_t))_t`` (Eq. 6);
 - ``target (B, T', J*3)`` + ``target_mask (B, T')``: target poses (joint positions) at
   chosen latent steps, ``c_f = (W_f p_t)_{t in T}`` (Eq. 7); we use the last step;
-- ``goal (B, 2)``: a target root position XY (Table 1's "XY" instead of a full pose).
+- ``goal (B, 2)``: a target root position XY (Table 1's "XY" instead of a full pose);
+- ``target_codes (B, T', G)``: the same target pose as the stage-1 auto-encoder's indices
+  (the pose held still, encoded; ``pose_codes``), at the steps of ``target_mask``. Our
+  addition, used when ``GPTConfig.target_code`` is on: the GPT reads the target in its own
+  token space, where copying it at the last step is easy (see ``gpt.py``).
 
 How each signal enters the GPT (prompt token, feature added to every token, or the
 future stream) is chosen by ``GPTConfig`` (``gpt.py``).
@@ -36,6 +40,7 @@ class Conditions:
     target: torch.Tensor | None = None        # (B, T', J*3)
     target_mask: torch.Tensor | None = None   # (B, T') bool
     goal: torch.Tensor | None = None          # (B, 2)
+    target_codes: torch.Tensor | None = None  # (B, T', G) int, the target pose as indices
 
     def to(self, device):
         return Conditions(**{f.name: (None if getattr(self, f.name) is None else getattr(self, f.name).to(device))
@@ -89,13 +94,54 @@ class Conditions:
         if (self.target is None) != (self.target_mask is None):
             raise ValueError("target and target_mask go together")
         need("goal", (B, 2), self.goal)
+        if self.target_codes is not None:
+            tc = self.target_codes
+            if tc.dim() != 3 or tuple(tc.shape[:2]) != (B, steps):
+                raise ValueError(f"target_codes must have shape ({B}, {steps}, G), got {tuple(tc.shape)}")
+            if tc.is_floating_point() or (tc.numel() and tc.min() < 0):
+                raise ValueError("target_codes must be non-negative integer indices (conditioning.pose_codes)")
+            if self.target_mask is None:
+                raise ValueError("target_codes need a target_mask saying which steps carry them")
 
 
-def conditions_from_split(split: dict, steps: int, idx=None, factor: int = 2) -> Conditions:
+@torch.no_grad()
+def pose_codes(vq, root: torch.Tensor, rot6d: torch.Tensor, hold: int = 16) -> torch.Tensor:
+    """The auto-encoder's indices ``(B, G)`` of a static pose ``root (B, 3)``, ``rot6d (B, J, 6)``
+    (clip frame): the pose held still for ``hold`` frames, encoded, last latent step.
+
+    A held pose is what the end of a sit or lie clip looks like, so these are close to the
+    indices the real final step gets (on the tiny preset's test sit / lie clips, 98 % of books
+    agree with ``hold=16``; fewer frames leave the causal encoder's window half empty)."""
+    if root.dim() != 2 or root.shape[-1] != 3 or rot6d.dim() != 3 or rot6d.shape[0] != root.shape[0]:
+        raise ValueError(f"a target pose is root (B, 3) and rot6d (B, J, 6), got {tuple(root.shape)} and "
+                         f"{tuple(rot6d.shape)}")
+    dev = next(vq.parameters()).device
+    out = []
+    for s in range(0, len(root), 512):
+        r = root[s:s + 512, None].expand(-1, hold, -1).contiguous().to(dev)
+        q = rot6d[s:s + 512, None].expand(-1, hold, -1, -1).contiguous().to(dev)
+        out.append(vq.encode(r, q)[:, -1].cpu())
+    return torch.cat(out) if out else torch.zeros(0, vq.cfg.groups, dtype=torch.long)
+
+
+def with_target_codes(cond: Conditions, vq, root: torch.Tensor, rot6d: torch.Tensor) -> Conditions:
+    """A copy of ``cond`` whose ``target_codes`` hold the target pose ``(root (B, 3), rot6d (B, J, 6))``
+    as indices at the steps of ``cond.target_mask``."""
+    if cond.target_mask is None:
+        raise ValueError("with_target_codes needs a target_mask (the steps that carry the target)")
+    codes = pose_codes(vq, root, rot6d)
+    B, T = cond.target_mask.shape
+    tc = torch.zeros(B, T, codes.shape[-1], dtype=torch.long)
+    tc[:] = codes[:, None]
+    return replace(cond, target_codes=tc * cond.target_mask.cpu()[..., None])
+
+
+def conditions_from_split(split: dict, steps: int, idx=None, factor: int = 2, vq=None) -> Conditions:
     """Training-time context of dataset clips: the ground-truth path, final pose and position.
 
     The path is the root XY at the last frame of each latent step; the target is the
     final frame's joints, placed at the last step (Sec. 3.3: "we chose the last pose").
+    Given the auto-encoder ``vq``, the final pose is also added as indices (``target_codes``).
     """
     sel = slice(None) if idx is None else idx
     root, joints = split["root"][sel], split["joints"][sel]
@@ -107,13 +153,22 @@ def conditions_from_split(split: dict, steps: int, idx=None, factor: int = 2) ->
     target[:, -1] = joints[:, -1].flatten(-2)
     mask = torch.zeros(B, steps, dtype=torch.bool)
     mask[:, -1] = True
-    return Conditions(points=split["points"][sel], point_labels=split["point_labels"][sel].long(),
+    cond = Conditions(points=split["points"][sel], point_labels=split["point_labels"][sel].long(),
                       action=split["action"][sel], path=path, target=target, target_mask=mask,
                       goal=root[:, -1, :2])
+    if vq is not None:
+        cond = with_target_codes(cond, vq, root[:, -1], split["rot6d"][sel][:, -1])
+    return cond
 
 
 class PointNet(nn.Module):
-    """PointNet [37]: a shared per-point MLP, then a max over points (order-invariant)."""
+    """PointNet [37]: a shared per-point MLP, then a max over points (order-invariant).
+
+    Training shortcut (same values, same gradients): the max keeps one point per channel, and
+    only that point receives a gradient. So under autograd the MLP first runs on every point
+    without a graph, to find each channel's winning point, and then again, with a graph, on the
+    winners only (at most ``2 width`` points per cloud instead of N): about a third of the
+    training step's time on the tiny preset, halved."""
 
     def __init__(self, width: int, out: int):
         super().__init__()
@@ -124,8 +179,14 @@ class PointNet(nn.Module):
 
     def forward(self, points, labels):               # (B, N, 3), (B, N) -> (B, out)
         onehot = torch.nn.functional.one_hot(labels.long(), len(POINT_LABELS)).to(points)
-        h = self.mlp(torch.cat([points, onehot], -1))  # (B, N, 2w)
-        return self.proj(h.max(dim=1).values)
+        x = torch.cat([points, onehot], -1)          # (B, N, n_in)
+        if not (torch.is_grad_enabled() and any(p.requires_grad for p in self.mlp.parameters())):
+            return self.proj(self.mlp(x).max(dim=1).values)
+        with torch.no_grad():
+            win = self.mlp(x).argmax(dim=1)          # (B, 2w): the point each channel keeps
+        sel = torch.gather(x, 1, win[..., None].expand(-1, -1, x.shape[-1]))   # (B, 2w, n_in)
+        h = self.mlp(sel)                            # (B, 2w, 2w): channel c of winner c is the max
+        return self.proj(torch.diagonal(h, dim1=1, dim2=2))
 
 
 def drop(cond: Conditions, **names) -> Conditions:

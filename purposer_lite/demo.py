@@ -23,7 +23,7 @@ from . import metrics
 from .export import export_gif, export_html
 from .features import motion_joints
 from .gpt import GPTConfig
-from .long_term import CommandError, check_names, generate_long_term, parse_commands, resolve
+from .long_term import CommandError, check_names, generate_long_term, handover_offsets, parse_commands, resolve
 from .targets import pretrained_targets
 from .train_gpt import GPTTrainConfig, pretrained_gpt
 from .train_vq import pretrained_vq
@@ -51,6 +51,36 @@ def pick_scene(ds, commands, seed):
     raise CommandError(f"no test room can carry out {commands}: {errors[0]}")
 
 
+def motion_report(ds, scene, motion) -> dict:
+    """Metrics of a long-term motion: seam jumps against the dataset's 99th-percentile frame jump,
+    non-collision, contact of the sit / lie segments, and per-segment path and target errors."""
+    joints = motion_joints(motion.root[None], motion.rot6d[None])[0]
+    jumps = (joints[1:] - joints[:-1]).norm(dim=-1).max(-1).values                 # (T-1,) largest joint jump
+    p99 = frame_jump_p99(ds)
+    seam = [float(jumps[s - 1]) for s in motion.seams if s > 0]
+    pts = body_surface_from_motion(motion.root, motion.rot6d)
+    segs = []
+    for s in motion.segments:
+        rec = dict(command=s.command, kind=s.kind, action=s.action, frames=[s.start, s.end], object_id=s.object_id)
+        if s.path is not None:
+            rec.update(path=np.round(s.path, 3).tolist(), path_err_cm=round(s.path_err_cm, 2))
+        if s.target is not None:
+            rec.update(target_root=np.round(s.target[0].numpy(), 3).tolist(), target_err_cm=round(s.target_err_cm, 2))
+            if s.action in ("sit", "lie"):
+                d = float(metrics.min_distance(scene, pts[s.end - 1:s.end], [s.object_id])[0])
+                rec.update(final_distance_m=round(d, 4), contact_002=d < 0.02)
+        segs.append(rec)
+    inter = [s for s in segs if "contact_002" in s]
+    return dict(frames=len(motion.root), seconds_of_motion=round(len(motion.root) / 30, 2),
+                seam_jump_cm=round(100 * max(seam), 3) if seam else 0.0,
+                seam_jumps_cm=[round(100 * v, 3) for v in seam],
+                dataset_p99_jump_cm=round(100 * p99, 3),
+                seam_jump_ratio=round(max(seam) / p99, 3) if seam else 0.0,
+                noncollision=round(float(metrics.noncollision(scene, pts).mean()), 4),
+                contact=round(sum(s["contact_002"] for s in inter) / len(inter), 3) if inter else None,
+                segments=segs)
+
+
 def run_demo(out, commands=DEFAULT_COMMANDS, seed: int = 0, scene_id=None, progress=True, log=print) -> dict:
     t0 = time.perf_counter()
     cmds = check_names(parse_commands(commands))
@@ -70,34 +100,9 @@ def run_demo(out, commands=DEFAULT_COMMANDS, seed: int = 0, scene_id=None, progr
     start = generate_clip(scene, grid, "idle", np.random.default_rng(seed), frames=8)
     torch.manual_seed(seed)
     motion = generate_long_term(scene, cmds, vq, gpts["locomotion"], gpts["interaction"], targets,
-                                start=(start.root[:2], start.rot6d[:2]), seed=seed)
+                                start=(start.root[:2], start.rot6d[:2]), seed=seed, handover=handover_offsets(ds))
     log("[4/5] metrics")
-    joints = motion_joints(motion.root[None], motion.rot6d[None])[0]
-    jumps = (joints[1:] - joints[:-1]).norm(dim=-1).max(-1).values                 # (T-1,) largest joint jump
-    p99 = frame_jump_p99(ds)
-    seam = [float(jumps[s - 1]) for s in motion.seams if s > 0]
-    pts = body_surface_from_motion(motion.root, motion.rot6d)
-    segs = []
-    for s in motion.segments:
-        rec = dict(command=s.command, kind=s.kind, action=s.action, frames=[s.start, s.end], object_id=s.object_id)
-        if s.path is not None:
-            rec.update(path=np.round(s.path, 3).tolist(), path_err_cm=round(s.path_err_cm, 2))
-        if s.target is not None:
-            rec.update(target_root=np.round(s.target[0].numpy(), 3).tolist(), target_err_cm=round(s.target_err_cm, 2))
-            if s.action in ("sit", "lie"):
-                d = float(metrics.min_distance(scene, pts[s.end - 1:s.end], [s.object_id])[0])
-                rec.update(final_distance_m=round(d, 4), contact_002=d < 0.02)
-        segs.append(rec)
-    inter = [s for s in segs if "contact_002" in s]
-    res = dict(commands=commands, seed=seed, scene_id=scene.id, frames=len(motion.root),
-               seconds_of_motion=round(len(motion.root) / 30, 2),
-               seam_jump_cm=round(100 * max(seam), 3) if seam else 0.0,
-               seam_jumps_cm=[round(100 * v, 3) for v in seam],
-               dataset_p99_jump_cm=round(100 * p99, 3),
-               seam_jump_ratio=round(max(seam) / p99, 3) if seam else 0.0,
-               noncollision=round(float(metrics.noncollision(scene, pts).mean()), 4),
-               contact=round(sum(s["contact_002"] for s in inter) / len(inter), 3) if inter else None,
-               segments=segs)
+    res = dict(commands=commands, seed=seed, scene_id=scene.id, **motion_report(ds, scene, motion))
     log("[5/5] writing motion.html, motion.gif, metrics.json")
     paths = [s.path for s in motion.segments if s.path is not None]
     ghosts = [(s.target[0], s.target[1]) for s in motion.segments if s.target is not None and s.action in ("sit", "lie")]

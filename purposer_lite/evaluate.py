@@ -131,7 +131,7 @@ def evaluate_gpt(gpt: PurposerGPT, vq: MotionVQ, ds, split: str = "test", first_
     data = {k: v[clips] for k, v in data.items()}
     idx = idx[clips]
     steps = idx.shape[1]
-    cond = conditions_from_split(data, steps)
+    cond = conditions_from_split(data, steps, vq=vq if gpt.cfg.target_code else None)
     dev = next(gpt.parameters()).device
     nll = []
     for s in range(0, len(idx), 256):

@@ -10,13 +10,16 @@ a second call, or notebook 08, reads the same models.
 
 Table 1's rows (Sec. 4.2; all rows use the action label, "evaluated all together" over
 every action): future stream; first pose; scene as feature (F) or prompt token (T);
-target pose (P) or target position (XY); path.
+target pose (P) or target position (XY); path. Row 9 is ours, not the paper's: row 8 with the
+target pose also given as the auto-encoder's indices (``GPTConfig.target_code``) and dropout
+0.1, i.e. ``GPTConfig.interaction()``, the configuration the interaction model uses.
 """
 from __future__ import annotations
 
 import argparse
 import csv
 import json
+import math
 import sys
 import time
 from dataclasses import dataclass, field, replace
@@ -35,7 +38,8 @@ class Row:
     target: str         # "-", "P" or "XY"
     path: bool
     config: dict = field(default_factory=dict)
-    paper: tuple = ()   # NLL, APD markers, non-collision %, contact % (HUMANISE, Table 1)
+    paper: tuple = ()   # NLL, APD markers, non-collision %, contact % (HUMANISE, Table 1); NaN: not in the paper
+    note: str = ""
 
     def gpt_config(self) -> GPTConfig:
         return GPTConfig(action="prompt", **self.config)
@@ -53,6 +57,9 @@ TABLE1 = (
         (0.48, 3.02, 71.76, 94.15)),
     Row(8, True, True, "T", "P", False, dict(scene="prompt", target="pose", target_via="stream"),
         (0.42, 3.13, 73.28, 94.29)),
+    Row(9, True, True, "T", "P+idx", False,
+        dict(scene="prompt", target="pose", target_via="stream", target_code=True, dropout=0.1),
+        (float("nan"),) * 4, note="ours: row 8 + the target pose as indices + dropout 0.1 (the interaction model)"),
 )
 
 # Table 2: "first/last pose cond., scene prompt, but without action and path information" (PROX)
@@ -118,16 +125,22 @@ def table1(ds, budget: Budget = BUDGETS["full"], seed: int = 0, retrain: bool = 
             trained[key] = (gpt, info)
         ev = evaluate_gpt(gpt, vq, ds, idx=test_idx, first_pose=r.first, prior=prior, max_clips=budget.max_clips,
                           apd_cases=budget.apd_cases, seed=seed)
-        out.append(dict(row=r.row, stream=r.stream, first=r.first, scene=r.scene, target=r.target, path=r.path,
+        out.append(dict(row=r.row, stream=r.stream, first=r.first, scene=r.scene, target=r.target, path=r.path, note=r.note,
                         nll=ev["nll"], apd_markers=ev["apd_markers"], noncollision=ev["noncollision"],
                         contact_002=ev["contact_002"], contact_001=ev["contact_001"], apd=ev["apd"],
                         fd_static=ev["fd_static"], fd_static_recon=ev["fd_static_recon"], path_err_cm=ev["path_err_cm"],
                         target_err_cm=ev["target_err_cm_interactions"], foot_skate=ev["foot_skate"],
                         train_seconds=info.get("train_seconds", 0.0), cached=bool(info.get("cached")),
                         seconds=time.perf_counter() - t0, test_clips=ev["samples"],
-                        paper_nll=r.paper[0], paper_apd_markers=r.paper[1], paper_noncollision=r.paper[2] / 100,
-                        paper_contact=r.paper[3] / 100))
+                        **_paper(r.paper)))
     return out
+
+
+def _paper(p):
+    """The paper's Table 1 values of a row (None where the row is not in the paper)."""
+    if any(math.isnan(v) for v in p):
+        return dict(paper_nll=None, paper_apd_markers=None, paper_noncollision=None, paper_contact=None)
+    return dict(paper_nll=p[0], paper_apd_markers=p[1], paper_noncollision=p[2] / 100, paper_contact=p[3] / 100)
 
 
 def table2(ds, budget: Budget = BUDGETS["full"], seed: int = 0, retrain: bool = False, progress: bool = True) -> list[dict]:
@@ -177,12 +190,12 @@ def plot_table1(rows: list[dict], axes=None):
     x = np.array([r["row"] for r in rows])
     for ax, (ours, paper, title) in zip(axes, cols):
         a = np.array([r[ours] for r in rows], float)
-        b = np.array([r[paper] for r in rows], float)
+        b = np.array([np.nan if r[paper] is None else r[paper] for r in rows], float)
         ax.bar(x - 0.2, a, 0.4, label="synthetic (ours)")
         ax2 = ax.twinx() if ours in ("nll", "apd_markers") else ax     # different units: the paper's on its own axis
         ax2.bar(x + 0.2, b, 0.4, color="tab:orange", alpha=0.7, label="paper (HUMANISE)")
         if ours in ("noncollision", "contact_002"):
-            lo = min(a.min(), b.min())
+            lo = min(a.min(), np.nanmin(b))
             ax.set_ylim(max(0, lo - 0.05), 1.0)
         ax.set_title(title, fontsize=10)
         ax.set_xticks(x)
@@ -194,6 +207,8 @@ def plot_table1(rows: list[dict], axes=None):
 
 
 def _fmt(v):
+    if v is None:
+        return "-"
     if isinstance(v, bool):
         return "✓" if v else "✗"
     if isinstance(v, float):

@@ -27,7 +27,7 @@ def clip_context(ds, split: str, i: int, vq: MotionVQ):
     """The ground-truth context of one dataset clip: ``(Conditions of batch 1, first-step indices (1, 1, G))``."""
     d = ds.splits[split]
     steps = ds.frames // vq.cfg.downsample
-    cond = conditions_from_split(d, steps, idx=slice(i, i + 1))
+    cond = conditions_from_split(d, steps, idx=slice(i, i + 1), vq=vq)
     first = vq.encode(d["root"][i:i + 1, : vq.cfg.downsample], d["rot6d"][i:i + 1, : vq.cfg.downsample])
     return cond, first
 

@@ -18,6 +18,13 @@ Sequence layout (P prompt tokens, then one position per latent step)::
   features ``g^l`` are added to the causal features, ``h~^l_t = h^l_t + g^l_t``. Every
   ``g^l_t`` sees all conditions ``c_1..c_T'``, while the causal path still sees only
   ``z_<t``: future *information* without future *tokens*.
+
+Our addition, ``target_code`` (on in the interaction configuration): the target pose also
+enters as the auto-encoder's indices of that pose held still (``conditioning.pose_codes``),
+embedded with the GPT's own token embeddings, next to ``W_f p``. A linear map of joint
+positions tells the model roughly where to end; the indices tell it *which tokens* end
+there, and copying a token is what a GPT does well. On the tiny preset this lowers the
+interaction model's final-frame error and raises its contact rate (Table 1, row 8 vs 8+).
 """
 from __future__ import annotations
 
@@ -51,11 +58,14 @@ class GPTConfig:
     path: str = "none"          # none | feature | stream
     target: str = "none"        # none | pose (final joints) | xy (final root position)
     target_via: str = "prompt"  # prompt | feature | stream
+    target_code: bool = False   # also give the target pose as its stage-1 indices (our addition)
 
     def __post_init__(self):
         for k, allowed in MODES.items():
             if getattr(self, k) not in allowed:
                 raise ValueError(f"GPTConfig.{k} must be one of {allowed}, got {getattr(self, k)!r}")
+        if self.target_code and self.target != "pose":
+            raise ValueError(f"GPTConfig.target_code needs target='pose', got target={self.target!r}")
         if self.n_embd % self.n_head:
             raise ValueError(f"n_embd ({self.n_embd}) must be divisible by n_head ({self.n_head})")
 
@@ -71,7 +81,10 @@ class GPTConfig:
         return tuple(p)
 
     def to_dict(self):
-        return asdict(self)
+        d = asdict(self)
+        if not d["target_code"]:     # added later: left out when off, so earlier checkpoints and cache keys stay valid
+            del d["target_code"]
+        return d
 
     # the paper's configurations (Table 1; Sec. 3.5)
     @classmethod
@@ -85,8 +98,11 @@ class GPTConfig:
 
     @classmethod
     def interaction(cls, **kw):
-        """Row 8: future stream, scene prompt, target pose, no path (plus action and first pose)."""
-        return cls(**{**dict(scene="prompt", action="prompt", target="pose", target_via="stream"), **kw})
+        """Row 8: future stream, scene prompt, target pose, no path (plus action and first pose),
+        with the target pose also given as indices (``target_code``, our addition: Table 1 row 9) and
+        dropout 0.1 (2,500 training clips: without it, this model overfits within its budget)."""
+        return cls(**{**dict(scene="prompt", action="prompt", target="pose", target_via="stream", target_code=True,
+                             dropout=0.1), **kw})
 
 
 class SelfAttention(nn.Module):
@@ -94,7 +110,8 @@ class SelfAttention(nn.Module):
         super().__init__()
         self.qkv = nn.Linear(cfg.n_embd, 3 * cfg.n_embd)
         self.proj = nn.Linear(cfg.n_embd, cfg.n_embd)
-        self.nh, self.causal, self.dropout = cfg.n_head, causal, cfg.dropout
+        self.drop = nn.Dropout(cfg.dropout)         # on the output, not the attention weights (that would leave
+        self.nh, self.causal = cfg.n_head, causal    # the CPU's fused attention kernel for a much slower one)
 
     def forward(self, x, cache=None):
         B, T, C = x.shape
@@ -108,8 +125,8 @@ class SelfAttention(nn.Module):
         causal = self.causal and q.shape[2] > 1
         if causal and k.shape[2] != q.shape[2]:
             raise RuntimeError("a multi-token step on a non-empty cache is not supported")
-        y = F.scaled_dot_product_attention(q, k, v, is_causal=causal, dropout_p=self.dropout if self.training else 0.0)
-        return self.proj(y.transpose(1, 2).reshape(B, T, C))
+        y = F.scaled_dot_product_attention(q, k, v, is_causal=causal)
+        return self.drop(self.proj(y.transpose(1, 2).reshape(B, T, C)))
 
 
 class Block(nn.Module):
@@ -173,7 +190,10 @@ class PurposerGPT(nn.Module):
         if self.cfg.target == "pose":
             m = cond.target_mask.float()
             last = (cond.target * m[..., None]).sum(1) / m.sum(1, keepdim=True).clamp_min(1)
-            return self.target_enc(last)
+            vec = self.target_enc(last)
+            if self.cfg.target_code:
+                vec = vec + (self.embed_tokens(cond.target_codes) * m[..., None]).sum(1) / m.sum(1, keepdim=True).clamp_min(1)
+            return vec
         return self.target_enc(cond.goal)
 
     def _require(self, cond: Conditions, steps: int):
@@ -188,6 +208,13 @@ class PurposerGPT(nn.Module):
             raise ValueError("this model is conditioned on a target pose: Conditions.target / target_mask missing")
         if self.cfg.target == "xy" and cond.goal is None:
             raise ValueError("this model is conditioned on a target position: Conditions.goal is missing")
+        if self.cfg.target_code:
+            if cond.target_codes is None:
+                raise ValueError("this model reads the target pose as indices too (target_code): Conditions.target_codes "
+                                 "is missing; add them with conditioning.with_target_codes(cond, vq, root, rot6d)")
+            if cond.target_codes.shape[-1] != self.cfg.groups or cond.target_codes.max() >= self.cfg.codes:
+                raise ValueError(f"target_codes must be (B, T', {self.cfg.groups}) indices in [0, {self.cfg.codes}), got "
+                                 f"shape {tuple(cond.target_codes.shape)} and max {int(cond.target_codes.max())}")
         cond.validate(steps)
 
     def context(self, cond: Conditions, steps: int, batch: int, device):
@@ -223,6 +250,8 @@ class PurposerGPT(nn.Module):
                     m = torch.zeros(batch, steps, 1, device=device)
                     m[:, -1] = 1
                 tgt = self.target_enc(cond.target) if cfg.target == "pose" else self.target_enc(cond.goal)[:, None]
+                if cfg.target_code:
+                    tgt = tgt + self.embed_tokens(cond.target_codes)
                 g0 = g0 + m * (tgt + self.mask_emb)
         return prompts, add, g0
 

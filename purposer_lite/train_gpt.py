@@ -40,12 +40,20 @@ def gpt_config_for(vq: MotionVQ, frames: int, base: GPTConfig) -> GPTConfig:
 
 
 def train_gpt(model: PurposerGPT, idx: torch.Tensor, split: dict, cfg: GPTTrainConfig = GPTTrainConfig(),
-              device=None, on_step=None, progress: bool = True, desc: str = "GPT") -> dict:
+              device=None, on_step=None, progress: bool = True, desc: str = "GPT", vq: MotionVQ | None = None) -> dict:
+    """Train ``model`` on the indices ``idx`` of ``split``'s clips; ``vq`` (the auto-encoder that made
+    them) is needed by a model that reads the target pose as indices (``GPTConfig.target_code``)."""
     device = torch.device(device) if device is not None else default_device()
+    if model.cfg.target_code and vq is None:
+        raise ValueError("this GPT reads target poses as indices (target_code): pass the auto-encoder, train_gpt(..., vq=vq)")
     torch.manual_seed(cfg.seed)
     model.to(device).train()
-    cond_all = conditions_from_split(split, idx.shape[1])
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, betas=(0.9, 0.95))
+    cond_all = conditions_from_split(split, idx.shape[1], vq=vq if model.cfg.target_code else None)
+    try:                          # the fused kernel: the same update, a few ms a step faster on a CPU (torch >= 2.4)
+        opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, betas=(0.9, 0.95),
+                                fused=True)
+    except (RuntimeError, TypeError):
+        opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, betas=(0.9, 0.95))
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=cfg.steps, pct_start=0.05)
     g = torch.Generator().manual_seed(cfg.seed)
     t0, last = time.perf_counter(), float("nan")
@@ -89,7 +97,8 @@ def pretrained_gpt(ds, vq: MotionVQ, vq_path: str, cfg: GPTConfig, train: GPTTra
         model = load_gpt(path, cfg).to(device).eval()
         return model, dict(load_checkpoint(path, "gpt")["meta"], cached=True, path=str(path))
     idx = encode_split(vq, ds.train) if idx is None else idx
+    torch.manual_seed(train.seed)             # the initial weights depend on the seed only, not on what ran before
     model = PurposerGPT(cfg)
-    info = train_gpt(model, idx, ds.train, train, device=device, on_step=on_step, progress=progress, desc=desc)
+    info = train_gpt(model, idx, ds.train, train, device=device, on_step=on_step, progress=progress, desc=desc, vq=vq)
     save_checkpoint(path, "gpt", cfg.to_dict(), model, meta=dict(info, vq=str(vq_path)))
     return model, dict(info, cached=False, path=str(path))

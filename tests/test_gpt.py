@@ -30,7 +30,8 @@ def make_cond(B=2, seed=0):
     return Conditions(points=torch.randn(B, 64, 3, generator=g), point_labels=torch.randint(0, 8, (B, 64), generator=g),
                       action=torch.randint(0, 5, (B,), generator=g), path=torch.randn(B, T, 2, generator=g),
                       target=torch.randn(B, T, TARGET_DIM, generator=g) * mask[..., None], target_mask=mask,
-                      goal=torch.randn(B, 2, generator=g))
+                      goal=torch.randn(B, 2, generator=g),
+                      target_codes=torch.randint(0, 11, (B, T, 3), generator=g) * mask[..., None])
 
 
 def model(name, seed=0):
@@ -75,6 +76,14 @@ def test_target_in_the_stream_reaches_the_first_step():
     c2 = replace(c, target=c.target.clone())
     c2.target[:, -1] += 0.5
     assert not torch.allclose(m(idx, c)[:, 0], m(idx, c2)[:, 0])
+    c3 = replace(c, target_codes=c.target_codes.clone())                # the target pose as indices, too
+    c3.target_codes[:, -1] = (c3.target_codes[:, -1] + 1) % 11
+    assert not torch.allclose(m(idx, c)[:, 0], m(idx, c3)[:, 0])
+    c4 = replace(c, target_codes=c.target_codes.clone())
+    c4.target_codes[:, 0] = 5                      # a step without a target: its codes are masked out
+    assert torch.equal(m(idx, c), m(idx, c4))
+    plain = PurposerGPT(CONFIGS["stream-target"]).eval()                # the paper's row 8 ignores them
+    assert torch.equal(plain(idx, c), plain(idx, replace(c, target_codes=None)))
 
 
 @pytest.mark.parametrize("name", CONFIGS)
@@ -131,6 +140,14 @@ def test_bad_inputs():
         m(torch.full((2, T, 3), 11), c)
     with pytest.raises(ValueError, match="must be one of"):
         GPTConfig(path="prompt")
+    with pytest.raises(ValueError, match="target_codes is missing.*with_target_codes"):
+        mi(idx, replace(c, target_codes=None))
+    with pytest.raises(ValueError, match=r"target_codes must be \(B, T', 3\) indices in \[0, 11\)"):
+        mi(idx, replace(c, target_codes=c.target_codes + 11))
+    with pytest.raises(ValueError, match=r"target_codes must have shape \(2, 8, G\)"):
+        mi(idx, replace(c, target_codes=c.target_codes[:, :4]))
+    with pytest.raises(ValueError, match="target_code needs target='pose'"):
+        GPTConfig(target="xy", target_code=True)
 
 
 def test_conditions_from_dataset(debug_dataset):
@@ -140,6 +157,24 @@ def test_conditions_from_dataset(debug_dataset):
     assert torch.equal(c.path[:, -1], d["root"][:, -1, :2]) and torch.equal(c.goal, d["root"][:, -1, :2])
     assert c.target_mask[:, -1].all() and not c.target_mask[:, :-1].any()
     assert torch.equal(c.target[:, -1].view(-1, 22, 3), d["joints"][:, -1])
+    assert c.target_codes is None
+
+
+def test_target_codes_are_the_held_pose_encoded(debug_dataset):
+    from purposer_lite.autoencoder import MotionVQ, VQConfig
+    from purposer_lite.conditioning import pose_codes
+
+    torch.manual_seed(0)
+    vq = MotionVQ(VQConfig(width=32, groups=3, codes=11, code_dim=4)).eval()
+    d = debug_dataset.test
+    c = conditions_from_split(d, 32, vq=vq)
+    n = len(d["root"])
+    held_r, held_q = d["root"][:, -1:].repeat(1, 16, 1), d["rot6d"][:, -1:].repeat(1, 16, 1, 1)
+    assert torch.equal(c.target_codes[:, -1], vq.encode(held_r, held_q)[:, -1])      # the pose held for 16 frames
+    assert c.target_codes.shape == (n, 32, 3) and not c.target_codes[:, :-1].any()   # only where the mask is
+    assert torch.equal(pose_codes(vq, d["root"][:2, -1], d["rot6d"][:2, -1]), c.target_codes[:2, -1])
+    with pytest.raises(ValueError, match="root \\(B, 3\\) and rot6d"):
+        pose_codes(vq, d["root"][:2], d["rot6d"][:2, -1])
 
 
 def test_figure3_masks():
@@ -163,3 +198,22 @@ def test_measured_dependencies_follow_the_masks():
     dep_tok, dep_f = dependency_map(model("feature"), idx, c)
     assert torch.all(dep_f.triu(1) == 0) and torch.all(dep_f.diagonal() > 0)
     assert attention_masks(model("interaction"), T)["future stream"].all()
+
+
+def test_pointnet_training_shortcut_is_exact():
+    from purposer_lite.conditioning import PointNet
+
+    torch.manual_seed(0)
+    net = PointNet(16, 8)
+    pts, labels = torch.randn(3, 50, 3), torch.randint(0, 8, (3, 50))
+    with torch.no_grad():
+        ref = net(pts, labels)                                       # the plain max over all points
+    out = net(pts, labels)                                           # the winners-only path (autograd on)
+    assert torch.allclose(out, ref, atol=1e-6)
+    out.square().sum().backward()
+    fast = [p.grad.clone() for p in net.parameters()]
+    net.zero_grad()
+    onehot = torch.nn.functional.one_hot(labels, 8).float()
+    net.proj(net.mlp(torch.cat([pts, onehot], -1)).max(dim=1).values).square().sum().backward()
+    for a, p in zip(fast, net.parameters()):
+        assert torch.allclose(a, p.grad, atol=1e-5)

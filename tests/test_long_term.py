@@ -61,3 +61,81 @@ def test_demo_cli_rejects_bad_commands_quickly(tmp_path):
         r = subprocess.run([sys.executable, "-m", "purposer_lite", "demo", "--out", str(tmp_path), "--commands", cmds],
                            capture_output=True, text=True, timeout=120)
         assert r.returncode != 0 and msg in r.stderr and "Traceback" not in r.stderr
+
+
+def test_heading_is_defined_standing_and_lying():
+    from data_synth.rotations import matrix_to_rot6d, rot_z
+    from purposer_lite.long_term import heading, repose
+
+    for yaw in (-2.5, 0.0, 1.0, 3.0):
+        Rz = rot_z(torch.tensor(yaw))
+        standing = matrix_to_rot6d(Rz)
+        pitch = torch.tensor([[0.0, 0, -1], [0, 1, 0], [1, 0, 0]])      # about the left axis: lying on the back
+        lying = matrix_to_rot6d(Rz @ pitch)
+        assert abs(float(heading(standing)) - yaw) < 1e-5 and abs(float(heading(lying)) - yaw) < 1e-5
+    q = torch.zeros(22, 6)
+    q[:, 0] = q[:, 4] = 1                                                # identity rotations
+    r, q2 = repose(torch.tensor([1.0, 2.0, 0.9]), q, (3.0, -1.0), 2.0)
+    assert torch.allclose(r, torch.tensor([3.0, -1.0, 0.9])) and abs(float(heading(q2[0])) - 2.0) < 1e-5
+    assert torch.equal(q2[1:], q[1:])                                    # only the root turns
+
+
+def test_handover_offsets_follow_the_data(debug_dataset):
+    from purposer_lite.long_term import Chainer, handover_offsets
+
+    ho = handover_offsets(debug_dataset)
+    assert ho, "the debug dataset has sit / lie / stand_up clips"
+    for (action, label), modes in ho.items():
+        for dx, dy, dyaw in modes:
+            if action == "sit":          # starts standing in front of the seat, back to it
+                assert 0.4 < dx < 0.8 and abs(dy) < 0.1 and abs(dyaw) < 0.5, (label, dx, dy, dyaw)
+            elif action == "stand_up":   # ends about a step and a half in front
+                assert -1.2 < dx < -0.6 and abs(dy) < 0.1, (label, dx, dy)
+            else:                        # lie: starts seated, turned by 90 degrees
+                assert abs(abs(dyaw) - np.pi / 2) < 0.2, (label, dyaw)
+    # start_of and end_of are inverse
+    q = torch.zeros(22, 6)
+    q[:, 0] = q[:, 4] = 1
+    target = (torch.tensor([2.0, 1.0, 0.5]), q)
+    for mode in [(0.58, 0.0, 0.0), (0.0, -0.45, -np.pi / 2)]:
+        xy, yaw = Chainer.start_of(target, mode)
+        end_xy, end_yaw = Chainer.end_of(xy, yaw, mode)
+        assert np.allclose(end_xy, [2.0, 1.0], atol=1e-6) and abs(end_yaw) < 1e-6
+    assert np.allclose(Chainer.start_of(target, (0.58, 0.0, 0.0))[0], [2.58, 1.0])   # facing +x: in front is +x
+
+
+def test_long_term_plumbing_with_untrained_models(debug_dataset):
+    """The planner end to end with random weights: every command yields its segments, back to back,
+    in order, and the motion stays finite. (What trained models achieve: `bench long`, notebook 07.)"""
+    from purposer_lite.autoencoder import MotionVQ, VQConfig
+    from purposer_lite.gpt import GPTConfig, PurposerGPT
+    from purposer_lite.long_term import generate_long_term, handover_offsets
+    from purposer_lite.train_gpt import gpt_config_for
+    from data_synth.actions import generate_clip
+    from data_synth.navigation import OccupancyGrid
+
+    torch.manual_seed(0)
+    vq = MotionVQ(VQConfig(width=32, groups=3, codes=11, code_dim=4)).eval()
+    small = dict(n_layer=1, n_head=2, n_embd=32, point_width=16)
+    loco = PurposerGPT(gpt_config_for(vq, 64, GPTConfig.locomotion(**small))).eval()
+    inter = PurposerGPT(gpt_config_for(vq, 64, GPTConfig.interaction(**small))).eval()
+    targets = TargetPoseVAE(TargetConfig(width=32)).eval()
+    scene = next(s for s in map(debug_dataset.scene, debug_dataset.scene_ids("test") + debug_dataset.scene_ids("train"))
+                 if s.objects_with("chair") and (s.objects_with("couch") or s.objects_with("bed")))
+    lie_on = "couch" if scene.objects_with("couch") else "bed"
+    walk_to = next(o.label for o in scene.objects if o.label in ("table", "desk", "cabinet", "chair"))
+    commands = [("sit", "chair"), ("lie", lie_on), ("walk", walk_to)]
+    idle = generate_clip(scene, OccupancyGrid(scene), "idle", np.random.default_rng(0), frames=8)
+    m = generate_long_term(scene, commands, vq, loco, inter, targets, start=(idle.root[:2], idle.rot6d[:2]), seed=0,
+                           candidates=2, handover=handover_offsets(debug_dataset))
+    assert torch.isfinite(m.root).all() and torch.isfinite(m.rot6d).all() and len(m.root) == len(m.rot6d)
+    assert m.segments[0].start == 2 and m.segments[-1].end == len(m.root)
+    for a, b in zip(m.segments, m.segments[1:]):
+        assert a.end == b.start                                   # back to back
+    assert m.seams == [s.start for s in m.segments]
+    acts = [s.action for s in m.segments]
+    assert "sit" in acts and "lie" in acts and acts.index("sit") < acts.index("lie")
+    assert m.segments[-1].command == f"walk:{walk_to}"           # walk:TABLE walks up to it
+    for s in m.segments:
+        assert (s.path_err_cm is not None) == (s.kind == "locomotion")
+        assert (s.target_err_cm is not None) == (s.kind == "interaction")
