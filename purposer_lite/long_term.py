@@ -215,7 +215,7 @@ class Chainer:
         return p[None], self.labs[pick][None].long()
 
     # --- one clip -------------------------------------------------------------------------------
-    def clip(self, motion: LongMotion, model, action: str, centre_xy, path_w=None, target_w=None):
+    def clip(self, motion: LongMotion, model, action: str, centre_xy, path_w=None, target_w=None, candidates=None):
         """Generate one clip after ``motion``; returns its new frames in room coordinates."""
         last_r, last_q = motion.root[-self.f:], motion.rot6d[-self.f:]
         frame = self.frame_of(last_r, last_q)
@@ -235,7 +235,7 @@ class Chainer:
             cond.target_mask = mask
             cond = with_target_codes(cond, self.vq, tr, tq)
         # best of `candidates` samples: the one that ends closest to its target / follows its path best
-        idx = sample(model, cond, k=self.candidates, observed=observed, seed=int(self.rng.integers(2**31)),
+        idx = sample(model, cond, k=candidates or self.candidates, observed=observed, seed=int(self.rng.integers(2**31)),
                      temperature=self.temperature)
         r, q = self.vq.decode(idx)
         if cond.target is not None:
@@ -301,7 +301,9 @@ class Chainer:
             s = np.minimum(done + run, arc[-1])
             pts = np.stack([np.interp(s, arc, dense[:, 0]), np.interp(s, arc, dense[:, 1])], -1)
             path = np.concatenate([motion.root[-1:, :2].numpy(), pts])            # (T', 2)
-            r, q = self.clip(motion, self.loco, "walk", pts.mean(0), path_w=path)
+            last = arc[-1] - s[-1] < 0.03            # the piece that arrives: where it stops, the next clip starts
+            r, q = self.clip(motion, self.loco, "walk", pts.mean(0), path_w=path,
+                             candidates=4 * self.candidates if last else None)
             seg = Segment(command, "locomotion", "walk", 0, 0, path=path)
             full_r = torch.cat([motion.root[-self.f:], r])
             seg.path_err_cm = 100 * float(metrics.path_error(full_r[None], torch.tensor(path, dtype=torch.float32)[None], self.f)[0])
@@ -321,13 +323,14 @@ class Chainer:
             r0, q0 = motion.root[-1], motion.rot6d[-1]
             q = q0.clone()
             q[0] = matrix_to_rot6d(rot_z(torch.tensor(delta / parts, dtype=torch.float32)) @ rot6d_to_matrix(q0[0]))
-            self.interact(motion, "idle", None, command, target=(r0.clone(), q))
+            # the next clip starts from this heading: take the best of more samples
+            self.interact(motion, "idle", None, command, target=(r0.clone(), q), candidates=4 * self.candidates)
 
-    def interact(self, motion, action, obj, command, target=None):
+    def interact(self, motion, action, obj, command, target=None, candidates=None):
         if target is None:
             target = sample_targets(self.targets, self.scene, action, obj.id, seed=int(self.rng.integers(2**31)))
             target = (target[0][0], target[1][0])
-        r, q = self.clip(motion, self.inter, action, target[0][:2].numpy(), target_w=target)
+        r, q = self.clip(motion, self.inter, action, target[0][:2].numpy(), target_w=target, candidates=candidates)
         seg = Segment(command, "interaction", action, 0, 0, object_id=obj.id if obj is not None else -1, target=target)
         tj = motion_joints(target[0][None, None], target[1][None, None])[0, 0]
         seg.target_err_cm = 100 * float(metrics.target_error(motion_joints(r[None, -1:], q[None, -1:]), tj[None])[0])
@@ -390,18 +393,22 @@ class Chainer:
         xy, yaw = self.end_of(seated[0][:2].numpy(), float(obj.yaw), self.handover[("stand_up", obj.label)][0])
         return self.placed("stand_up", obj, self.sample_target("stand_up", obj), xy, yaw)
 
-    def fit_to_body(self, action, obj, motion, target, mode, tol=0.5):
-        """``target`` moved (same heading) so that its clip starts exactly where the body now is:
-        walking and turning end a few cm off the planned start, and the dataset's clips of one
-        action all start at the same offset from their end. Kept as is when that would move it more
-        than ``tol`` or make it rest worse on the object."""
+    def fit_to_body(self, action, obj, motion, target, mode):
+        """``target`` slid along the object (same heading) so that its clip starts where the body now
+        is: walking and turning end a few cm off the planned start, and the dataset's clips of one
+        action all start at the same offset from their end. Only along the seat or mattress, and only
+        within the span where the dataset seats people (``data_synth.actions._seat_spot``): a chair
+        has one spot, and a target pushed off the front edge would not rest on the object."""
         dx, dy, _ = mode
         yaw = float(heading(target[1][0]))
-        xy = motion.root[-1, :2].numpy() - _rotate((dx, dy), yaw)
-        if np.linalg.norm(xy - target[0][:2].numpy()) > tol:
+        want = motion.root[-1, :2].numpy() - _rotate((dx, dy), yaw)
+        centre, _, along, surf = obj.surface_world("seat" if obj.item.seat is not None else "bed")
+        room = max(0.0, surf.width / 2 - 0.45)
+        now = float(np.dot(target[0][:2].numpy() - centre[:2], along))
+        shift = float(np.clip(now + np.dot(want - target[0][:2].numpy(), along), -room, room)) - now
+        if abs(shift) < 0.01:
             return target
-        moved = self.placed(action, obj, target, xy, yaw)
-        return moved if self.on_object(obj, moved) <= self.on_object(obj, target) + 0.02 else target
+        return self.placed(action, obj, target, target[0][:2].numpy() + shift * along, yaw)
 
     def sit_down(self, motion, obj, cmd, target=None):
         """Walk to where the sit clip starts (standing in front of the target, back to the seat), turn, sit."""
