@@ -107,7 +107,8 @@ def _yaw_of(rot6d_root: np.ndarray) -> float:
     return float(np.arctan2(rot6d_root[1], rot6d_root[0]))
 
 
-def _rotate_xy(xy: np.ndarray, yaw: float) -> np.ndarray:
+def rotate_xy(xy: np.ndarray, yaw) -> np.ndarray:
+    """Rotate 2D vectors ``(..., 2)`` by ``yaw`` (a number, or one angle per vector)."""
     c, s = np.cos(yaw), np.sin(yaw)
     return np.stack([c * xy[..., 0] - s * xy[..., 1], s * xy[..., 0] + c * xy[..., 1]], -1)
 
@@ -115,7 +116,7 @@ def _rotate_xy(xy: np.ndarray, yaw: float) -> np.ndarray:
 def world_to_clip(p: np.ndarray, frame) -> np.ndarray:
     """Points ``(..., 2 or 3)`` from the room into a clip's canonical frame ``(x0, y0, yaw0)``."""
     p = np.array(p, dtype=np.float64, copy=True)
-    p[..., :2] = _rotate_xy(p[..., :2] - np.asarray(frame[:2]), -float(frame[2]))
+    p[..., :2] = rotate_xy(p[..., :2] - np.asarray(frame[:2]), -float(frame[2]))
     return p
 
 
@@ -123,7 +124,7 @@ def clip_to_world(p, frame):
     """Inverse of :func:`world_to_clip`; accepts numpy or torch ``(..., 2 or 3)``."""
     is_t = isinstance(p, torch.Tensor)
     a = p.detach().cpu().double().numpy() if is_t else np.array(p, dtype=np.float64, copy=True)
-    a[..., :2] = _rotate_xy(a[..., :2], float(frame[2])) + np.asarray(frame[:2], float)
+    a[..., :2] = rotate_xy(a[..., :2], float(frame[2])) + np.asarray(frame[:2], float)
     return torch.tensor(a, dtype=p.dtype) if is_t else a
 
 
@@ -135,7 +136,7 @@ def _canonicalise(clip, pts_world, labels_world, cfg: DatasetConfig, rng):
     rot6d = clip.rot6d.copy()
     # the root rotation turns with the frame: R' = Rz(-yaw0) R; its two stored columns rotate in xy
     for k in (0, 3):
-        rot6d[:, 0, k:k + 2] = _rotate_xy(rot6d[:, 0, k:k + 2], -frame[2])
+        rot6d[:, 0, k:k + 2] = rotate_xy(rot6d[:, 0, k:k + 2], -frame[2])
     # scene points around the clip, in the clip frame
     centre = clip.root[:, :2].mean(0)
     near = np.linalg.norm(pts_world[:, :2] - centre, axis=1) < cfg.crop_radius

@@ -119,24 +119,13 @@ def bench_long(args) -> dict:
     import statistics
     import time
 
-    import numpy as np
-
-    from data_synth.actions import generate_clip
     from data_synth.dataset import load, load_or_build
-    from data_synth.navigation import OccupancyGrid
 
-    from .demo import motion_report, pick_scene
-    from .gpt import GPTConfig
+    from .demo import demo_models, motion_report, pick_scene, start_motion
     from .long_term import CommandError, generate_long_term, handover_offsets, parse_commands
-    from .targets import pretrained_targets
-    from .train_gpt import GPTTrainConfig, pretrained_gpt
-    from .train_vq import pretrained_vq
 
     ds = load(args.data) if args.data else load_or_build("tiny", progress=not args.json)
-    vq, vinfo = pretrained_vq(ds, progress=not args.json)
-    gpts = {n: pretrained_gpt(ds, vq, vinfo["path"], getattr(GPTConfig, n)(), GPTTrainConfig(), progress=not args.json,
-                              desc=n)[0] for n in ("locomotion", "interaction")}
-    targets, _ = pretrained_targets(ds, progress=not args.json)
+    vq, gpts, targets = demo_models(ds, progress=not args.json)
     handover = handover_offsets(ds)
     runs, errs, seconds = [], {}, []
     for i in range(args.lists):
@@ -146,11 +135,10 @@ def bench_long(args) -> dict:
             scene = pick_scene(ds, cmds, seed)
         except CommandError:
             continue
-        start = generate_clip(scene, OccupancyGrid(scene), "idle", np.random.default_rng(seed), frames=8)
         torch.manual_seed(seed)
         t0 = time.perf_counter()
         motion = generate_long_term(scene, cmds, vq, gpts["locomotion"], gpts["interaction"], targets,
-                                    start=(start.root[:2], start.rot6d[:2]), seed=seed, candidates=args.candidates,
+                                    start=start_motion(scene, seed), seed=seed, candidates=args.candidates,
                                     handover=handover)
         seconds.append(time.perf_counter() - t0)
         rep = motion_report(ds, scene, motion)

@@ -129,11 +129,8 @@ def with_target_codes(cond: Conditions, vq, root: torch.Tensor, rot6d: torch.Ten
     as indices at the steps of ``cond.target_mask``."""
     if cond.target_mask is None:
         raise ValueError("with_target_codes needs a target_mask (the steps that carry the target)")
-    codes = pose_codes(vq, root, rot6d)
-    B, T = cond.target_mask.shape
-    tc = torch.zeros(B, T, codes.shape[-1], dtype=torch.long)
-    tc[:] = codes[:, None]
-    return replace(cond, target_codes=tc * cond.target_mask.cpu()[..., None])
+    codes = pose_codes(vq, root, rot6d)                                  # (B, G)
+    return replace(cond, target_codes=codes[:, None] * cond.target_mask.cpu()[..., None])   # (B, T', G)
 
 
 def conditions_from_split(split: dict, steps: int, idx=None, factor: int = 2, vq=None) -> Conditions:

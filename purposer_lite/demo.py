@@ -51,6 +51,22 @@ def pick_scene(ds, commands, seed):
     raise CommandError(f"no test room can carry out {commands}: {errors[0]}")
 
 
+def demo_models(ds, progress: bool = True):
+    """The main job's models, trained once and then read from the cache: the auto-encoder, the
+    locomotion and interaction GPTs (``{name: model}``) and the target-pose model."""
+    vq, vinfo = pretrained_vq(ds, progress=progress)
+    gpts = {name: pretrained_gpt(ds, vq, vinfo["path"], getattr(GPTConfig, name)(), GPTTrainConfig(),
+                                 progress=progress, desc=name)[0] for name in ("locomotion", "interaction")}
+    targets, _ = pretrained_targets(ds, progress=progress)
+    return vq, gpts, targets
+
+
+def start_motion(scene, seed: int):
+    """Where a long-term motion begins: the first 2 frames of an idle clip at a free spot of the room."""
+    start = generate_clip(scene, OccupancyGrid(scene), "idle", np.random.default_rng(seed), frames=8)
+    return start.root[:2], start.rot6d[:2]
+
+
 def motion_report(ds, scene, motion) -> dict:
     """Metrics of a long-term motion: seam jumps against the dataset's 99th-percentile frame jump,
     non-collision, contact of the sit / lie segments, and per-segment path and target errors."""
@@ -91,16 +107,11 @@ def run_demo(out, commands=DEFAULT_COMMANDS, seed: int = 0, scene_id=None, progr
     scene = ds.scene(int(scene_id)) if scene_id is not None else pick_scene(ds, cmds, seed)
     resolve(scene, cmds)
     log("[2/5] models (trained once, then reused from the cache)")
-    vq, vinfo = pretrained_vq(ds, progress=progress)
-    gpts = {name: pretrained_gpt(ds, vq, vinfo["path"], getattr(GPTConfig, name)(), GPTTrainConfig(),
-                                 progress=progress, desc=name)[0] for name in ("locomotion", "interaction")}
-    targets, _ = pretrained_targets(ds, progress=progress)
+    vq, gpts, targets = demo_models(ds, progress)
     log(f"[3/5] generating {cmds} in test room {scene.id} ({scene.describe_objects()})")
-    grid = OccupancyGrid(scene)
-    start = generate_clip(scene, grid, "idle", np.random.default_rng(seed), frames=8)
     torch.manual_seed(seed)
     motion = generate_long_term(scene, cmds, vq, gpts["locomotion"], gpts["interaction"], targets,
-                                start=(start.root[:2], start.rot6d[:2]), seed=seed, handover=handover_offsets(ds))
+                                start=start_motion(scene, seed), seed=seed, handover=handover_offsets(ds))
     log("[4/5] metrics")
     res = dict(commands=commands, seed=seed, scene_id=scene.id, **motion_report(ds, scene, motion))
     log("[5/5] writing motion.html, motion.gif, metrics.json")

@@ -24,7 +24,7 @@ enters as the auto-encoder's indices of that pose held still (``conditioning.pos
 embedded with the GPT's own token embeddings, next to ``W_f p``. A linear map of joint
 positions tells the model roughly where to end; the indices tell it *which tokens* end
 there, and copying a token is what a GPT does well. On the tiny preset this lowers the
-interaction model's final-frame error and raises its contact rate (Table 1, row 8 vs 8+).
+interaction model's final-frame error and raises its contact rate (Table 1, rows 8 and 9).
 """
 from __future__ import annotations
 

@@ -31,7 +31,7 @@ import numpy as np
 import torch
 
 from data_synth.actions import ACTIONS
-from data_synth.dataset import clip_to_world, world_to_clip
+from data_synth.dataset import clip_to_world, rotate_xy, world_to_clip
 from data_synth.furniture import AFFORDANCES, LABELS
 from data_synth.navigation import OccupancyGrid, PathError, resample_path
 from data_synth.rotations import matrix_to_rot6d, rot6d_to_matrix, rot_z
@@ -100,11 +100,6 @@ def repose(root: torch.Tensor, rot6d: torch.Tensor, xy, yaw: float):
     return r, q
 
 
-def _rotate(v, yaw):
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1]])
-
-
 def handover_offsets(ds, split: str = "train") -> dict:
     """Where the dataset's sit / lie / stand_up clips start, seen from their final pose:
     ``{(action, label): [(dx, dy, dyaw), ...]}``, the median of each mode (a mode per sign of
@@ -119,7 +114,7 @@ def handover_offsets(ds, split: str = "train") -> dict:
             r, q = split["root"][m], split["rot6d"][m]
             y0, y1 = heading(q[:, 0, 0]), heading(q[:, -1, 0])
             rel = (r[:, 0, :2] - r[:, -1, :2]).numpy()
-            off = np.stack([_rotate(v, -float(y)) for v, y in zip(rel, y1)])
+            off = rotate_xy(rel, -y1.numpy())                                   # (n, 2) in the final pose's frame
             dyaw = torch.atan2(torch.sin(y0 - y1), torch.cos(y0 - y1)).numpy()
             groups = [dyaw < 0, dyaw >= 0] if np.median(np.abs(dyaw)) > np.pi / 4 else [np.ones(len(dyaw), bool)]
             out[(a, label)] = [(float(np.median(off[g, 0])), float(np.median(off[g, 1])), float(np.median(dyaw[g])))
@@ -356,14 +351,14 @@ class Chainer:
         ``(dx, dy, dyaw)``: the start in the frame of the final pose (``handover_offsets``)."""
         dx, dy, dyaw = mode
         yaw = float(heading(target[1][0]))
-        return target[0][:2].numpy() + _rotate((dx, dy), yaw), yaw + dyaw
+        return target[0][:2].numpy() + rotate_xy(np.array([dx, dy]), yaw), yaw + dyaw
 
     @staticmethod
     def end_of(xy, yaw, mode):
         """Inverse of ``start_of``: where a clip that starts at ``(xy, yaw)`` ends."""
         dx, dy, dyaw = mode
         end_yaw = yaw - dyaw
-        return np.asarray(xy, float) - _rotate((dx, dy), end_yaw), end_yaw
+        return np.asarray(xy, float) - rotate_xy(np.array([dx, dy]), end_yaw), end_yaw
 
     def placed(self, action, obj, pose, xy, yaw):
         """``pose`` moved to ``xy`` / ``yaw`` and set down on ``obj`` (on the floor for stand_up)."""
@@ -401,7 +396,7 @@ class Chainer:
         has one spot, and a target pushed off the front edge would not rest on the object."""
         dx, dy, _ = mode
         yaw = float(heading(target[1][0]))
-        want = motion.root[-1, :2].numpy() - _rotate((dx, dy), yaw)
+        want = motion.root[-1, :2].numpy() - rotate_xy(np.array([dx, dy]), yaw)
         centre, _, along, surf = obj.surface_world("seat" if obj.item.seat is not None else "bed")
         room = max(0.0, surf.width / 2 - 0.45)
         now = float(np.dot(target[0][:2].numpy() - centre[:2], along))
@@ -414,7 +409,7 @@ class Chainer:
         """Walk to where the sit clip starts (standing in front of the target, back to the seat), turn, sit."""
         tgt, xy, yaw = self.sit_plan(obj, target)
         if np.linalg.norm(xy - motion.root[-1, :2].numpy()) > 0.05:
-            self.walk_to(motion, xy, cmd, out_dir=_rotate((1.0, 0.0), yaw))
+            self.walk_to(motion, xy, cmd, out_dir=rotate_xy(np.array([1.0, 0.0]), yaw))
         self.turn_to(motion, yaw, f"turn ({cmd})")
         tgt = self.fit_to_body("sit", obj, motion, tgt, self.handover[("sit", obj.label)][0])
         self.interact(motion, "sit", obj, cmd, target=tgt)
