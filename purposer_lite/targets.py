@@ -29,6 +29,7 @@ from data_synth.stats import body_surface_from_motion
 
 from .checkpoint import cache_dir, config_key, load_checkpoint, load_state, save_checkpoint
 from .features import motion_joints
+from .train_vq import one_cycle
 
 TARGET_ACTIONS = ("sit", "lie", "stand_up")
 POSE_DIM = 3 + 22 * 6
@@ -136,7 +137,7 @@ def train_targets(model: TargetPoseVAE, x, c, on_step=None, progress=True) -> di
     model.mean.copy_(x.mean(0))
     model.std.copy_(x.std(0).clamp_min(1e-3))
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=cfg.steps)
+    sched = one_cycle(opt, cfg.lr, cfg.steps, warmup=0.3)
     g = torch.Generator().manual_seed(cfg.seed)
     t0 = time.perf_counter()
     joints = motion_joints(x[:, None, :3], x[:, None, 3:].view(-1, 1, 22, 6))

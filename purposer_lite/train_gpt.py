@@ -11,7 +11,7 @@ from .autoencoder import MotionVQ
 from .checkpoint import CheckpointError, cache_dir, config_key, load_checkpoint, load_state, save_checkpoint
 from .conditioning import conditions_from_split
 from .gpt import GPTConfig, PurposerGPT
-from .train_vq import default_device
+from .train_vq import default_device, one_cycle
 
 
 @dataclass(frozen=True)
@@ -54,7 +54,7 @@ def train_gpt(model: PurposerGPT, idx: torch.Tensor, split: dict, cfg: GPTTrainC
                                 fused=True)
     except (RuntimeError, TypeError):
         opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, betas=(0.9, 0.95))
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=cfg.steps, pct_start=0.05)
+    sched = one_cycle(opt, cfg.lr, cfg.steps, warmup=0.05)
     g = torch.Generator().manual_seed(cfg.seed)
     t0, last = time.perf_counter(), float("nan")
     # mininterval: a notebook progress bar sends a message per refresh; thousands flood the kernel channel

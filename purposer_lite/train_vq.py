@@ -33,6 +33,15 @@ def default_device() -> torch.device:
     return torch.device("cuda" if torch.cuda.is_available() else "cpu")
 
 
+def one_cycle(opt, lr: float, steps: int, warmup: float):
+    """A one-cycle learning-rate schedule over ``steps``, warming up for the fraction ``warmup``.
+
+    torch's ``OneCycleLR`` divides by zero when the warm-up is exactly one step (20 steps at 5 %,
+    10 at 10 %), so short runs warm up over at least 1.5 steps."""
+    pct = min(max(warmup, 1.5 / steps), 0.9) if steps > 1 else warmup
+    return torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=steps, pct_start=pct)
+
+
 def vq_losses(model: MotionVQ, x, root, joints, w_pos: float):
     x_hat, idx, vq = model(x)
     root_hat, rot_hat = features_to_motion(model.normalizer.inverse(x_hat))
@@ -56,7 +65,7 @@ def train_vq(model: MotionVQ, split: dict, cfg: VQTrainConfig = VQTrainConfig(),
     model.to(device).train()
     x_all, root_all, joints_all = model.normalizer(feats.to(device)), split["root"].to(device), split["joints"].to(device)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=0.0)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=cfg.steps, pct_start=0.1)
+    sched = one_cycle(opt, cfg.lr, cfg.steps, warmup=0.1)
     g = torch.Generator().manual_seed(cfg.seed)
     t0, resets, hist = time.perf_counter(), 0, []
     # mininterval: a notebook progress bar sends a message per refresh; thousands flood the kernel channel

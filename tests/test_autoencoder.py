@@ -148,3 +148,22 @@ def test_checkpoint_round_trip_and_mismatch(tmp_path, debug_dataset):
         load_vq(tmp_path / "bad.pt")
     with pytest.raises(CheckpointError, match="no checkpoint"):
         load_vq(tmp_path / "missing.pt")
+
+
+def test_short_runs_train_whatever_the_step_count():
+    """torch's OneCycleLR divides by zero when the warm-up is exactly one step (20 steps at 5 %)."""
+    from purposer_lite.train_vq import one_cycle
+
+    for steps in (1, 2, 10, 20, 33):
+        opt = torch.optim.SGD([torch.nn.Parameter(torch.zeros(1))], lr=1.0)
+        sched = one_cycle(opt, 1.0, steps, warmup=0.05)
+        lrs = []
+        for _ in range(steps):
+            lrs.append(opt.param_groups[0]["lr"])
+            opt.step()
+            sched.step() if len(lrs) < steps else None
+        assert all(0 < lr <= 1.0 for lr in lrs), (steps, lrs)
+        if steps >= 10:
+            assert max(lrs) > 0.5 and lrs[-1] < 0.1, (steps, lrs)                   # up to the peak and back down
+    opt = torch.optim.SGD([torch.nn.Parameter(torch.zeros(1))], lr=1.0)
+    assert one_cycle(opt, 1.0, 1800, warmup=0.05).total_steps == 1800             # long runs: the schedule as before
