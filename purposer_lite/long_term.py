@@ -8,15 +8,18 @@ minimum, since T / T' = 2):
   sampled by the semantic-target model (``targets.py``);
 - each interaction clip starts where the dataset's clips of that action start, seen from
   their final pose (``handover_offsets``): a sit clip starts standing 0.58 m in front of
-  the seated pose, back to the seat; a lie clip starts *seated* on the edge, turned 90
-  degrees; a stand-up clip ends 0.94 m in front of the seat. The planner therefore first
-  samples the target, then derives the start from it: a body chained into a clip from a
-  state the clips never start from lands far from its target;
+  the seated pose, back to the seat; a lie clip starts standing 0.12 m in front of the
+  bed's front edge, back to it, level with where the pelvis will lie, and sits and lies
+  down in one go; a stand-up clip ends 0.94 m in front of the seat. The planner therefore
+  first samples the target, then derives the start from it: a body chained into a clip
+  from a state the clips never start from lands far from its target;
 - to reach that start, an A* path from the current position, walked by the *locomotion*
-  configuration (path + target XY), cut into clip-length pieces, then a turn on the spot
-  (an idle clip of the interaction configuration towards the current pose, turned);
-- lying down on an object one is not seated on first sits down where that lie starts;
-  leaving a seat or bed for another object first stands up.
+  configuration (path + target XY) in legs of at most 1.4 m, each one clip from a
+  standstill to a standstill (the dataset's walks all start from one), then a turn on the
+  spot (an idle clip of the interaction configuration towards the current pose, turned);
+- leaving a seat or bed, one first stands up (also to lie down on the couch one sits on);
+- every clip is the best of several samples (closest to its target or path end), drawn
+  again while the best one misses by more than a tolerance.
 
 Each clip is generated in its own canonical frame (the first observed frame at the
 origin, facing +x), decoded, mapped back to the room, and appended without its 2 observed
@@ -54,6 +57,7 @@ DEFAULT_HANDOVER = {
     ("lie", "bed"): [(0.0, -0.86, -np.pi / 2), (0.0, 0.86, np.pi / 2)],
     ("stand_up", "chair"): [(-0.94, 0.0, 0.0)], ("stand_up", "couch"): [(-0.94, 0.0, 0.0)],
     ("stand_up", "bed"): [(-0.93, 0.0, 0.0)],
+    ("lie", "couch", "edge"): 0.12, ("lie", "bed", "edge"): 0.12,
 }
 
 
@@ -103,12 +107,18 @@ def repose(root: torch.Tensor, rot6d: torch.Tensor, xy, yaw: float):
 def handover_offsets(ds, split: str = "train") -> dict:
     """Where the dataset's sit / lie / stand_up clips start, seen from their final pose:
     ``{(action, label): [(dx, dy, dyaw), ...]}``, the median of each mode (a mode per sign of
-    the turn when clips turn by more than 45 degrees, e.g. lying down to the left or right)."""
+    the turn when clips turn by more than 45 degrees, e.g. lying down to the left or right).
+    Stand-up clips that start lying (getting up from a bed) are the action ``"get_up"``. Lie clips
+    start standing at the front edge, whatever the bed's depth: ``("lie", label, "edge")`` is how
+    far in front of the edge (m), the median."""
     labels, split = ds.manifest["object_labels"], ds.splits[split]
+    lying = rot6d_to_matrix(split["rot6d"][:, 0, 0])[:, 2, 2] < 0.5          # pelvis up axis not up at the start
     out = {}
-    for a in HANDOVER_ACTIONS:
+    for a in HANDOVER_ACTIONS + ("get_up",):
+        act = split["action"] == ACTIONS.index("stand_up" if a == "get_up" else a)
+        act = act & (lying if a == "get_up" else ~lying if a == "stand_up" else torch.ones_like(act))
         for li, label in enumerate(labels):
-            m = (split["action"] == ACTIONS.index(a)) & (split["object_label"] == li)
+            m = act & (split["object_label"] == li)
             if int(m.sum()) < 3:
                 continue
             r, q = split["root"][m], split["rot6d"][m]
@@ -119,6 +129,15 @@ def handover_offsets(ds, split: str = "train") -> dict:
             groups = [dyaw < 0, dyaw >= 0] if np.median(np.abs(dyaw)) > np.pi / 4 else [np.ones(len(dyaw), bool)]
             out[(a, label)] = [(float(np.median(off[g, 0])), float(np.median(off[g, 1])), float(np.median(dyaw[g])))
                                for g in groups if g.sum()]
+            if a == "lie":                             # how far in front of the front edge lie clips start
+                ahead = []
+                for i in torch.nonzero(m)[:, 0].tolist():
+                    obj = ds.scene(int(split["scene_id"][i])).object(int(split["object_id"][i]))
+                    centre, fwd, _, surf = obj.surface_world("seat")
+                    front = np.dot(obj.to_world(np.array([surf.cx + surf.depth / 2, surf.cy, 0.0]))[:2] - centre[:2], fwd)
+                    start = clip_to_world(split["root"][i, :1].numpy(), split["frame"][i].tolist())[0, :2]
+                    ahead.append(float(np.dot(start - centre[:2], fwd) - front))
+                out[(a, label, "edge")] = float(np.median(ahead))
     return out
 
 
@@ -171,7 +190,7 @@ class Chainer:
     """Generates clip after clip from the motion so far."""
 
     def __init__(self, scene, vq, loco, inter, targets, seed=0, points=8192, temperature=1.0, candidates=8,
-                 handover=None):
+                 handover=None, rounds=3, tolerance=0.05):
         self.scene, self.vq, self.loco, self.inter, self.targets = scene, vq, loco, inter, targets
         self.handover = {**DEFAULT_HANDOVER, **(handover or {})}
         self.grid = OccupancyGrid(scene)
@@ -181,6 +200,7 @@ class Chainer:
         self.pts, self.labs = pts.numpy().astype(np.float64), labs
         self.rng = np.random.default_rng(seed)
         self.seed, self.temperature, self.candidates = seed, temperature, candidates
+        self.rounds, self.tolerance = max(1, int(rounds)), float(tolerance)
 
     # --- frames ---------------------------------------------------------------------------------
     @staticmethod
@@ -229,18 +249,29 @@ class Chainer:
             cond.target[:, -1] = motion_joints(tr[None], tq[None])[0, 0].flatten()
             cond.target_mask = mask
             cond = with_target_codes(cond, self.vq, tr, tq)
-        # best of `candidates` samples: the one that ends closest to its target / follows its path best
-        idx = sample(model, cond, k=candidates or self.candidates, observed=observed, seed=int(self.rng.integers(2**31)),
-                     temperature=self.temperature)
-        r, q = self.vq.decode(idx)
-        if cond.target is not None:
-            goal = cond.target[0, -1].view(-1, 3)
-            score = metrics.target_error(motion_joints(r[:, -1:], q[:, -1:]), goal.expand(len(r), -1, -1))
-        else:                  # follow the path, and above all end where it ends (the next clip starts there)
-            score = metrics.path_error(r, cond.path.expand(len(r), -1, -1), self.f) + \
-                (r[:, -1, :2] - cond.path[:, -1]).norm(dim=-1)
-        best = int(score.argmin())
-        r, q = self.to_world(r[best], q[best], frame)
+        # best of `candidates` samples: the one that ends closest to its target / follows its path
+        # best; while the best is worse than `tolerance` (m), draw again (`rounds` draws at most)
+        best_r = best_q = None
+        best_s = float("inf")
+        for _ in range(self.rounds):
+            idx = sample(model, cond, k=candidates or self.candidates, observed=observed,
+                         seed=int(self.rng.integers(2**31)), temperature=self.temperature)
+            r, q = self.vq.decode(idx)
+            if cond.target is not None:      # joints, and the heading (0.2 m per radian): a lie clip must
+                goal = cond.target[0, -1].view(-1, 3)              # start facing exactly away from the bed
+                score = metrics.target_error(motion_joints(r[:, -1:], q[:, -1:]), goal.expand(len(r), -1, -1))
+                turn = heading(q[:, -1, 0]) - heading(tq[0, 0])
+                score = score + 0.2 * torch.atan2(torch.sin(turn), torch.cos(turn)).abs()
+            else:              # follow the path, and above all end where it ends (the next clip starts there)
+                score = metrics.path_error(r, cond.path.expand(len(r), -1, -1), self.f) + \
+                    (r[:, -1, :2] - cond.path[:, -1]).norm(dim=-1)
+            k = int(score.argmin())
+            if float(score[k]) < best_s:
+                best_s, best_r, best_q = float(score[k]), r[k], q[k]
+            if best_s <= self.tolerance:
+                break
+        r, q = best_r, best_q
+        r, q = self.to_world(r, q, frame)
         r = r + (motion.root[-1] - r[self.f - 1])          # meet the motion so far at the last observed frame
         return r[self.f:], q[self.f:]
 
@@ -280,38 +311,68 @@ class Chainer:
             return np.array([start, goal_xy])
         return route if via is goal_xy else np.vstack([route, goal_xy])
 
-    def walk_to(self, motion, goal_xy, command, speed=1.1, out_dir=None, ramp=0.5):
-        """Walk (locomotion clips along an A* path) from a standstill to ``goal_xy``."""
+    @staticmethod
+    def walk_profile(length: float, speed: float = 1.1, ramp: float = 0.5, stop: float = 0.6, fps: float = 30.0):
+        """Distance walked at each frame, ``(n,)``, from a standstill to a standstill ``length`` m
+        away: speeding up over ``ramp`` s, slowing down over the last ``stop`` s (a trapezoid, or a
+        triangle when the walk is short), as the dataset's walks start and stop."""
+        def covered(total):                        # distance covered by the profile that lasts `total` s
+            tt = np.arange(0, total + 1 / fps, 1 / fps)
+            v = speed * np.clip(np.minimum(tt / ramp, (total - tt) / stop), 0, 1)
+            return tt, np.r_[0, np.cumsum((v[1:] + v[:-1]) / 2 / fps)]
+        lo, hi = 0.0, length / speed + ramp + stop + 1.0
+        for _ in range(40):                        # the duration whose profile covers `length`
+            mid = (lo + hi) / 2
+            lo, hi = (mid, hi) if covered(mid)[1][-1] < length else (lo, mid)
+        return np.minimum(covered(hi)[1] * length / max(covered(hi)[1][-1], 1e-9), length)
+
+    def walk_to(self, motion, goal_xy, command, out_dir=None, ramp=0.5, leg=1.4):
+        """Walk (locomotion clips along an A* path) from a standstill to a standstill at ``goal_xy``.
+
+        Every walk clip of the dataset starts from a standstill, so a clip chained mid-stride is
+        out of distribution (an arriving piece handed over at full speed ended 25-75 cm from its
+        goal). The route is therefore cut into equal legs of at most ``leg`` m, each walked by one
+        clip from a standstill to a standstill (``walk_profile``, the speed set so that the leg ends
+        0.2 s before its clip does; walking at the dataset's pace and standing still for the rest of
+        the clip ended twice as far off: the dataset has no walks shorter than 1.3 m); a leg too
+        long for one clip continues in pieces."""
         start = motion.root[-1, :2].numpy().astype(float)
         dense = resample_path(self.route(start, goal_xy, out_dir), 400)
         arc = np.r_[0, np.cumsum(np.linalg.norm(np.diff(dense, axis=0), axis=1))]
-        if arc[-1] > 0.25:                                 # face the way first (walk clips start facing it)
-            ahead = dense[min(len(dense) - 1, int(np.searchsorted(arc, 0.5)))] - dense[0]
-            self.turn_to(motion, float(np.arctan2(ahead[1], ahead[0])), f"turn ({command})")
-        done, pieces = 0.0, 0
-        t = (np.arange(1, self.steps) * self.f) / 30.0                          # steps after the observed one
-        while arc[-1] - done > 0.03 and pieces < 12:
-            # walk clips start from a standstill: the first piece speeds up over `ramp` seconds
-            run = np.where(t < ramp, 0.5 * speed * t ** 2 / ramp, speed * (t - ramp / 2)) if pieces == 0 else speed * t
-            s = np.minimum(done + run, arc[-1])
-            pts = np.stack([np.interp(s, arc, dense[:, 0]), np.interp(s, arc, dense[:, 1])], -1)
-            path = np.concatenate([motion.root[-1:, :2].numpy(), pts])            # (T', 2)
-            last = arc[-1] - s[-1] < 0.03            # the piece that arrives: where it stops, the next clip starts
-            r, q = self.clip(motion, self.loco, "walk", pts.mean(0), path_w=path,
-                             candidates=4 * self.candidates if last else None)
-            seg = Segment(command, "locomotion", "walk", 0, 0, path=path)
-            full_r = torch.cat([motion.root[-self.f:], r])
-            seg.path_err_cm = 100 * float(metrics.path_error(full_r[None], torch.tensor(path, dtype=torch.float32)[None], self.f)[0])
-            self.append(motion, r, q, seg)
-            done = float(s[-1])
-            pieces += 1
+        per = (self.steps - 1) * self.f                                          # new frames per clip
+        n_legs = max(1, int(np.ceil(arc[-1] / leg - 1e-9)))
+        for k in range(n_legs):
+            a0, a1 = arc[-1] * k / n_legs, arc[-1] * (k + 1) / n_legs
+            if a1 - a0 < 0.03:
+                break
+            here = motion.root[-1, :2].numpy()
+            if a1 - a0 > 0.25:                             # face the way first (walk clips start facing it)
+                ahead = dense[min(len(dense) - 1, int(np.searchsorted(arc, a0 + 0.5)))] - here
+                self.turn_to(motion, float(np.arctan2(ahead[1], ahead[0])), f"turn ({command})")
+            v = min(1.8, (a1 - a0) / max(per / 30.0 - 0.2 - (ramp + 0.6) / 2, 0.5))
+            dist = a0 + self.walk_profile(float(a1 - a0), v, ramp)
+            pieces = 0
+            while pieces * per < len(dist) - 1 and pieces < 12:
+                at = pieces * per + np.arange(1, self.steps) * self.f          # frames of this piece's steps
+                s = dist[np.minimum(at, len(dist) - 1)]
+                pts = np.stack([np.interp(s, arc, dense[:, 0]), np.interp(s, arc, dense[:, 1])], -1)
+                path = np.concatenate([motion.root[-1:, :2].numpy(), pts])        # (T', 2)
+                # the piece that arrives: where it stops, the next clip starts (more samples)
+                last = at[-1] >= len(dist) - 1
+                r, q = self.clip(motion, self.loco, "walk", pts.mean(0), path_w=path,
+                                 candidates=4 * self.candidates if last else None)
+                seg = Segment(command, "locomotion", "walk", 0, 0, path=path)
+                full_r = torch.cat([motion.root[-self.f:], r])
+                seg.path_err_cm = 100 * float(metrics.path_error(full_r[None], torch.tensor(path, dtype=torch.float32)[None], self.f)[0])
+                self.append(motion, r, q, seg)
+                pieces += 1
 
-    def turn_to(self, motion, yaw, command, max_turn=np.deg2rad(110)):
+    def turn_to(self, motion, yaw, command, max_turn=np.deg2rad(110), min_turn=np.deg2rad(30)):
         """Turn on the spot (idle clips of the interaction model towards the current pose, turned);
         a turn wider than ``max_turn`` is taken in two halves, each a common idle clip."""
         delta = float(yaw - heading(motion.rot6d[-1, 0]))
         delta = (delta + np.pi) % (2 * np.pi) - np.pi
-        if abs(delta) < np.deg2rad(30):
+        if abs(delta) < min_turn:
             return
         parts = 2 if abs(delta) > max_turn else 1
         for _ in range(parts):
@@ -330,6 +391,25 @@ class Chainer:
         tj = motion_joints(target[0][None, None], target[1][None, None])[0, 0]
         seg.target_err_cm = 100 * float(metrics.target_error(motion_joints(r[None, -1:], q[None, -1:]), tj[None])[0])
         self.append(motion, r, q, seg)
+
+    def get_up(self, motion, obj, command):
+        """Stand up from lying. The dataset has no clips that get up from lying (its stand-up clips
+        all start seated, and one chained from lying flails: joint jumps of 9-16 times the dataset's
+        99th percentile), so: a fresh lie-down clip from where the last one started (standing at
+        the edge) towards the pose we lie in now, played backwards, its first frame moved onto the
+        current one (a lie-down played backwards is how people get up, and how ``data_synth``
+        would script it)."""
+        lie = next(s for s in reversed(motion.segments) if s.action == "lie")
+        before = LongMotion(motion.root[:lie.start], motion.rot6d[:lie.start])
+        now = (motion.root[-1].clone(), motion.rot6d[-1].clone())
+        r, q = self.clip(before, self.inter, "lie", now[0][:2].numpy(), target_w=now)
+        r, q = torch.flip(r, [0]), torch.flip(q, [0])
+        r = r + (motion.root[-1] - r[0])
+        stand = (before.root[-1] + (motion.root[-1] - r[0]), before.rot6d[-1])
+        seg = Segment(command, "interaction", "stand_up", 0, 0, object_id=obj.id, target=stand)
+        tj = motion_joints(stand[0][None, None], stand[1][None, None])[0, 0]
+        seg.target_err_cm = 100 * float(metrics.target_error(motion_joints(r[None, -1:], q[None, -1:]), tj[None])[0])
+        self.append(motion, r[1:], q[1:], seg)
 
     # --- targets and where their clips start -------------------------------------------------
     def sample_target(self, action, obj):
@@ -365,13 +445,6 @@ class Chainer:
         r, q = repose(pose[0], pose[1], xy, yaw)
         return place_on(self.scene, obj, action, r[None], q[None])[0], q
 
-    def on_object(self, obj, pose) -> float:
-        """How well a placed pose rests on ``obj``: mean distance of the body's points above the
-        object's surface (points hanging beyond it are far) plus penetration of other furniture."""
-        pts = body_surface_from_motion(pose[0][None, None], pose[1][None, None])[0, 0]
-        d = self.scene.sdf(pts[None], [obj.id])[0].clamp_min(0).mean()
-        return float(d) + float(self.scene.inside(pts).float().mean())
-
     def sit_plan(self, obj, target=None, tries=8):
         """A sit target on ``obj`` whose clip start (standing in front, back to the seat) is reachable."""
         modes = self.handover[("sit", obj.label)]
@@ -382,55 +455,81 @@ class Chainer:
                 return tgt, xy, yaw
         return tgt, self.approach_spot(obj), float(obj.yaw)
 
-    def stand_target(self, obj, seated):
-        """A standing pose where the dataset's stand-up clips end, seen from the seated pose (they
-        end facing out of the object's front, as its seated poses face)."""
-        xy, yaw = self.end_of(seated[0][:2].numpy(), float(obj.yaw), self.handover[("stand_up", obj.label)][0])
+    def stand_target(self, obj, pose, lying: bool = False):
+        """A standing pose where the dataset's stand-up clips end, seen from the seated pose (or
+        the lying one, ``lying``: clips that get up from a bed). They end facing out of the object's
+        front, as its seated poses face: of the modes, the one that ends facing that way."""
+        lying = lying and ("get_up", obj.label) in self.handover     # a dataset with clips that get up
+        modes = self.handover[("get_up" if lying else "stand_up", obj.label)]
+        yaw_now = float(heading(pose[1][0])) if lying else float(obj.yaw)
+        ends = [self.end_of(pose[0][:2].numpy(), yaw_now, m) for m in modes]
+        xy, yaw = min(ends, key=lambda e: abs(np.angle(np.exp(1j * (e[1] - obj.yaw)))))
         return self.placed("stand_up", obj, self.sample_target("stand_up", obj), xy, yaw)
 
-    def fit_to_body(self, action, obj, motion, target, mode):
-        """``target`` slid along the object (same heading) so that its clip starts where the body now
-        is: walking and turning end a few cm off the planned start, and the dataset's clips of one
-        action all start at the same offset from their end. Only along the seat or mattress, and only
-        within the span where the dataset seats people (``data_synth.actions._seat_spot``): a chair
-        has one spot, and a target pushed off the front edge would not rest on the object."""
+    def fit_to_body(self, action, obj, motion, target, mode, depth=(-0.03, 0.08)):
+        """``target`` moved on the object (same heading) so that its clip starts where the body now
+        is: walking and turning end some cm off the planned start, and the dataset's clips of one
+        action all start at the same offset from their end. Along the seat or mattress only within
+        the span where the dataset seats people (``data_synth.actions._seat_spot``), and in depth
+        only ``depth`` m (towards the front, positive: sitting further forward is fine, further back
+        is the backrest); a move that pushes the body into furniture is halved until it does not."""
         dx, dy, _ = mode
         yaw = float(heading(target[1][0]))
         want = motion.root[-1, :2].numpy() - rotate_xy(np.array([dx, dy]), yaw)
-        centre, _, along, surf = obj.surface_world("seat" if obj.item.seat is not None else "bed")
+        centre, fwd, along, surf = obj.surface_world("seat" if obj.item.seat is not None else "bed")
         room = max(0.0, surf.width / 2 - 0.45)
         now = float(np.dot(target[0][:2].numpy() - centre[:2], along))
-        shift = float(np.clip(now + np.dot(want - target[0][:2].numpy(), along), -room, room)) - now
-        if abs(shift) < 0.01:
+        move = want - target[0][:2].numpy()
+        shift = (float(np.clip(now + np.dot(move, along), -room, room)) - now) * along + \
+            float(np.clip(np.dot(move, fwd), *depth)) * fwd
+        if np.linalg.norm(shift) < 0.01:
             return target
-        return self.placed(action, obj, target, target[0][:2].numpy() + shift * along, yaw)
+        base = self.penetration(target)
+        for _ in range(4):
+            moved = self.placed(action, obj, target, target[0][:2].numpy() + shift, yaw)
+            if self.penetration(moved) <= base + 0.005:
+                return moved
+            shift = shift / 2
+        return target
+
+    def penetration(self, pose) -> float:
+        """Share of a pose's body points inside furniture (the backrest, an armrest, a table)."""
+        pts = body_surface_from_motion(pose[0][None, None], pose[1][None, None])[0, 0]
+        return float(self.scene.inside(pts).float().mean())
 
     def sit_down(self, motion, obj, cmd, target=None):
         """Walk to where the sit clip starts (standing in front of the target, back to the seat), turn, sit."""
         tgt, xy, yaw = self.sit_plan(obj, target)
         if np.linalg.norm(xy - motion.root[-1, :2].numpy()) > 0.05:
             self.walk_to(motion, xy, cmd, out_dir=rotate_xy(np.array([1.0, 0.0]), yaw))
-        self.turn_to(motion, yaw, f"turn ({cmd})")
+        self.turn_to(motion, yaw, f"turn ({cmd})", min_turn=np.deg2rad(10))
         tgt = self.fit_to_body("sit", obj, motion, tgt, self.handover[("sit", obj.label)][0])
         self.interact(motion, "sit", obj, cmd, target=tgt)
 
-    def lie_down(self, motion, obj, cmd, seated_here: bool):
-        """Lie clips start seated on the front edge, turned 90 degrees from the lying heading, the
-        pelvis 0.5-0.9 m (couch, bed) in front of where it ends: take the seated pose (the current
-        one, or a sampled seat to sit down on first), put the lying pose where that clip ends, with
-        the head towards whichever end it fits better, and lie down."""
-        seat = (motion.root[-1], motion.rot6d[-1]) if seated_here else self.sample_target("sit", obj)
+    def lie_down(self, motion, obj, cmd):
+        """Lie clips start *standing* at the front edge (``edge`` m in front of it, the median over
+        the dataset), back to the bed, level with where the pelvis will lie, and lie down in one go
+        (sitting down on the way). The target model knows where across a bed or couch a lying
+        pelvis goes and which end the head goes to; walk to where its clip starts, turn, lie down."""
         lie = self.sample_target("lie", obj)
-        seat_xy, seat_yaw = seat[0][:2].numpy(), float(heading(seat[1][0]))
-        options = []
-        for mode in self.handover[("lie", obj.label)]:
-            tgt = self.placed("lie", obj, lie, *self.end_of(seat_xy, seat_yaw, mode))
-            options.append((self.on_object(obj, tgt), mode, tgt))
-        _, mode, tgt = min(options, key=lambda o: o[0])
-        if not seated_here:
-            self.sit_down(motion, obj, f"sit ({cmd})", target=seat)
-        tgt = self.fit_to_body("lie", obj, motion, tgt, mode)
-        self.interact(motion, "lie", obj, cmd, target=tgt)
+        centre, fwd, along, surf = obj.surface_world("seat")
+        front = float(np.dot(obj.to_world(np.array([surf.cx + surf.depth / 2, surf.cy, 0.0]))[:2] - centre[:2], fwd))
+        edge = self.handover.get(("lie", obj.label, "edge"), 0.12)
+        xy = centre[:2] + self.along_of(obj, lie) * along + (front + edge) * fwd
+        yaw = float(obj.yaw)
+        if np.linalg.norm(xy - motion.root[-1, :2].numpy()) > 0.05:
+            self.walk_to(motion, xy, cmd, out_dir=fwd)
+        self.turn_to(motion, yaw, f"turn ({cmd})", min_turn=np.deg2rad(10))   # lie clips start square to the bed
+        lie_yaw = float(heading(lie[1][0]))
+        mode = (*rotate_xy(xy - lie[0][:2].numpy(), -lie_yaw), yaw - lie_yaw)   # the start, seen from the target
+        tgt = self.fit_to_body("lie", obj, motion, lie, mode, depth=(0.0, 0.0))
+        self.interact(motion, "lie", obj, cmd, target=tgt, candidates=4 * self.candidates)
+
+    @staticmethod
+    def along_of(obj, pose) -> float:
+        """Where a pose's pelvis is along the object's seat or mattress (m from its centre)."""
+        centre, _, along, _ = obj.surface_world("seat")
+        return float(np.dot(pose[0][:2].numpy() - centre[:2], along))
 
     def approach_spot(self, obj):
         """A free point in front of an object (where ``walk:OBJECT`` ends)."""
@@ -446,14 +545,17 @@ class Chainer:
 
 
 def generate_long_term(scene, commands, vq, loco, inter, targets, start=None, seed: int = 0,
-                       temperature: float = 1.0, candidates: int = 8, handover: dict | None = None) -> LongMotion:
+                       temperature: float = 1.0, candidates: int = 8, handover: dict | None = None,
+                       rounds: int = 3, tolerance: float = 0.05) -> LongMotion:
     """Carry out ``commands`` (``[(action, label)]``) in ``scene``; ``start`` is an initial
     motion ``(root (T0, 3), rot6d (T0, J, 6))`` of at least 2 frames in room coordinates.
     ``handover``: ``handover_offsets(ds)`` of the dataset the models were trained on
-    (default: the values measured on the tiny preset)."""
+    (default: the values measured on the tiny preset). Each clip is the best of ``candidates``
+    samples, drawn again while the best misses its target or path end by more than ``tolerance``
+    metres, ``rounds`` draws at most."""
     resolve(scene, commands)
     ch = Chainer(scene, vq, loco, inter, targets, seed=seed, temperature=temperature, candidates=candidates,
-                 handover=handover)
+                 handover=handover, rounds=rounds, tolerance=tolerance)
     if start is None:
         raise ValueError("a start motion of at least 2 frames is needed (e.g. from data_synth.generate_clip)")
     motion = LongMotion(root=torch.as_tensor(start[0], dtype=torch.float32), rot6d=torch.as_tensor(start[1], dtype=torch.float32))
@@ -469,17 +571,21 @@ def generate_long_term(scene, commands, vq, loco, inter, targets, start=None, se
         obj = min(objs, key=lambda o: np.hypot(o.x - here[0], o.y - here[1]))
         if on is not None and on.id == obj.id and action == state:
             continue                                     # already doing it
-        if on is not None and not (on.id == obj.id and state == "sit" and action == "lie"):
-            ch.interact(motion, "stand_up", on, f"stand_up:{on.label}",
-                        target=ch.stand_target(on, (motion.root[-1], motion.rot6d[-1])))
+        if on is not None:                              # stand up first (also to lie down where we sit:
+                                                        # the dataset's lie clips start standing)
+            if state == "lie" and ("get_up", on.label) not in ch.handover:
+                ch.get_up(motion, on, f"stand_up:{on.label}")
+            else:
+                ch.interact(motion, "stand_up", on, f"stand_up:{on.label}",
+                            target=ch.stand_target(on, (motion.root[-1], motion.rot6d[-1]), lying=state == "lie"))
             on = state = None
         if action == "walk":
             spot = ch.approach_spot(obj)
-            if np.linalg.norm(spot - here) > 0.4:
+            if np.linalg.norm(spot - motion.root[-1, :2].numpy()) > 0.4:
                 ch.walk_to(motion, spot, cmd)
         elif action == "sit":
             ch.sit_down(motion, obj, cmd)
-        else:                                            # lie: from sitting on the object, sitting down first if needed
-            ch.lie_down(motion, obj, cmd, seated_here=on is not None)
+        else:
+            ch.lie_down(motion, obj, cmd)
         on, state = (obj, action) if action != "walk" else (None, None)
     return motion

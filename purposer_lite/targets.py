@@ -5,7 +5,11 @@ Purposer decouples "sit on the couch" into (a) a static target pose for (sit, co
 (b) motion conditioned on that pose. Our (a) is a small conditional VAE over one pose,
 expressed in the object's *interaction frame* (origin at the centre of its seat or
 mattress top, x pointing out of its front). Its condition is the action, the object
-label and the surface's geometry (height, depth, width, which end the head goes).
+label and the surface's geometry (height, depth, width, which end the head goes). For
+lying the frame is also turned so that the head end is always +y: a bed whose head is at
+the other end is the same problem turned by 180 degrees, and a decoder asked to flip the
+whole body on one input bit sometimes learns it for one end only (in one of two seeds
+every sample on beds with the head at +y lay the wrong way round).
 Samples are mapped back to the room and *placed* on the object: lowered or raised
 until the body rests ``CONTACT_GAP`` above it (seated and lying poses), as COINS places
 its generated bodies; candidates that collide with other furniture are rejected.
@@ -38,9 +42,9 @@ COND_DIM = len(TARGET_ACTIONS) + len(LABELS) + 4
 
 @dataclass(frozen=True)
 class TargetConfig:
-    latent: int = 16
+    latent: int = 8
     width: int = 256
-    beta: float = 0.02          # KL weight
+    beta: float = 1.0           # KL weight (0.02 left holes in the prior: half-seated "lying" poses)
     steps: int = 3000
     batch_size: int = 128
     lr: float = 2e-3
@@ -50,10 +54,14 @@ class TargetConfig:
         return asdict(self)
 
 
-def surface_frame(obj):
-    """``(origin (3,), yaw)`` of an object's interaction frame, and the surface record."""
+def surface_frame(obj, action: str | None = None):
+    """``(origin (3,), yaw)`` of an object's interaction frame, and the surface record: x out of
+    the object's front, or for ``action == "lie"`` turned so that the head end is +y."""
     c, fwd, _, surf = obj.surface_world("seat")
-    return c, float(obj.yaw), surf
+    yaw = float(obj.yaw)
+    if action == "lie" and surf.head_dir < 0:
+        yaw += float(torch.pi)
+    return c, yaw, surf
 
 
 def condition_vector(action: str, obj) -> torch.Tensor:
@@ -123,7 +131,7 @@ def target_training_set(ds, split: str = "train"):
         root_w = torch.tensor(clip_to_world(d["root"][i, -1:].numpy(), frame)[0], dtype=torch.float32)
         rot = d["rot6d"][i, -1].clone()
         rot[0] = matrix_to_rot6d(rot_z(torch.tensor(frame[2], dtype=torch.float32)) @ rot6d_to_matrix(rot[0]))
-        origin, yaw, _ = surface_frame(obj)
+        origin, yaw, _ = surface_frame(obj, action)
         xs.append(to_object_frame(root_w, rot, origin, yaw))
         cs.append(condition_vector(action, obj))
     if not xs:
@@ -166,6 +174,7 @@ def pretrained_targets(ds, cfg: TargetConfig = TargetConfig(), progress=True, re
         blob = load_checkpoint(path, "targets", cfg.to_dict())
         return load_state(TargetPoseVAE(cfg), blob, path).eval(), dict(blob["meta"], cached=True, path=str(path))
     x, c = target_training_set(ds)
+    torch.manual_seed(cfg.seed)                  # the initial weights too, not only the batches
     model = TargetPoseVAE(cfg)
     info = train_targets(model, x, c, on_step=on_step, progress=progress)
     save_checkpoint(path, "targets", cfg.to_dict(), model, meta=info)
@@ -187,7 +196,7 @@ def sample_targets(model: TargetPoseVAE, scene, action: str, obj_id: int, n: int
     except KeyError as e:
         raise ValueError(str(e.args[0])) from None
     c = condition_vector(action, obj)
-    origin, yaw, _ = surface_frame(obj)
+    origin, yaw, _ = surface_frame(obj, action)
     g = torch.Generator().manual_seed(seed)
     roots, rots = [], []
     for _ in range(n):

@@ -85,13 +85,17 @@ def test_handover_offsets_follow_the_data(debug_dataset):
 
     ho = handover_offsets(debug_dataset)
     assert ho, "the debug dataset has sit / lie / stand_up clips"
-    for (action, label), modes in ho.items():
+    for key, modes in ho.items():
+        if len(key) == 3:                # ("lie", label, "edge"): lie clips start standing just in front of the edge
+            assert key[0] == "lie" and key[2] == "edge" and 0.0 < modes < 0.3, (key, modes)
+            continue
+        action, label = key
         for dx, dy, dyaw in modes:
             if action == "sit":          # starts standing in front of the seat, back to it
                 assert 0.4 < dx < 0.8 and abs(dy) < 0.1 and abs(dyaw) < 0.5, (label, dx, dy, dyaw)
             elif action == "stand_up":   # ends about a step and a half in front
                 assert -1.2 < dx < -0.6 and abs(dy) < 0.1, (label, dx, dy)
-            else:                        # lie: starts seated, turned by 90 degrees
+            else:                        # lie: starts standing, back to the bed, turned by 90 degrees from lying
                 assert abs(abs(dyaw) - np.pi / 2) < 0.2, (label, dyaw)
     # start_of and end_of are inverse
     q = torch.zeros(22, 6)
@@ -135,7 +139,75 @@ def test_long_term_plumbing_with_untrained_models(debug_dataset):
     assert m.seams == [s.start for s in m.segments]
     acts = [s.action for s in m.segments]
     assert "sit" in acts and "lie" in acts and acts.index("sit") < acts.index("lie")
+    # every interaction is left by standing up: from the chair, and from lying (a lie clip played backwards)
+    assert acts[acts.index("sit") + 1] == "stand_up" and acts[acts.index("lie") + 1] == "stand_up"
+    up = m.segments[acts.index("lie") + 1]
+    lie = m.segments[acts.index("lie")]
+    assert torch.allclose(m.root[up.start], m.root[lie.end - 1], atol=0.2)   # it starts where we lie
     assert m.segments[-1].command == f"walk:{walk_to}"           # walk:TABLE walks up to it
     for s in m.segments:
         assert (s.path_err_cm is not None) == (s.kind == "locomotion")
         assert (s.target_err_cm is not None) == (s.kind == "interaction")
+
+
+def test_walk_profile_starts_and_stops_at_rest():
+    from purposer_lite.long_term import Chainer
+
+    for length, speed in [(0.3, 1.1), (1.4, 1.1), (3.0, 1.5)]:
+        d = Chainer.walk_profile(length, speed)
+        v = np.diff(d) * 30
+        assert d[0] == 0 and abs(d[-1] - length) < 1e-6 and np.all(v >= -1e-9)      # from 0 to the goal, forwards
+        assert v[0] < 0.1 * speed and v[-1] < 0.1 * speed and v.max() <= speed + 1e-6  # at rest at both ends
+    assert len(Chainer.walk_profile(3.0, 1.5)) < len(Chainer.walk_profile(3.0, 1.0))   # faster is sooner
+
+
+def test_lying_poses_are_learned_with_the_head_end_at_plus_y(debug_dataset):
+    """The interaction frame of a lying pose is turned so that the head end is +y whichever end
+    of the bed it is at (a decoder would otherwise have to flip the body on one input bit)."""
+    from data_synth.actions import ACTIONS
+    from purposer_lite.targets import surface_frame
+
+    x, c = target_training_set(debug_dataset)
+    lie = c[:, 0 + 1] == 1                                           # TARGET_ACTIONS = sit, lie, stand_up
+    assert lie.any()
+    up = rot6d_to_matrix(x[lie, 3:9])[:, :, 2]                        # pelvis up axis: towards the head when lying
+    assert torch.all(up[:, 1] > 0.9), up
+    d = debug_dataset.train
+    i = next(i for i in range(len(d["action"])) if ACTIONS[int(d["action"][i])] == "lie")
+    obj = debug_dataset.scene(int(d["scene_id"][i])).object(int(d["object_id"][i]))
+    turn = surface_frame(obj, "lie")[1] - surface_frame(obj, "sit")[1]
+    assert abs(turn - (np.pi if obj.item.bed.head_dir < 0 else 0.0)) < 1e-6
+
+
+def test_fit_to_body_moves_the_target_within_the_seat(debug_dataset):
+    """A sit target follows the body along the seat and a little in depth, never off the seat."""
+    from purposer_lite.long_term import Chainer, LongMotion
+
+    from data_synth.actions import ACTIONS
+
+    d = debug_dataset.train
+    i = next(i for i in range(len(d["action"])) if ACTIONS[int(d["action"][i])] == "sit"
+             and debug_dataset.scene(int(d["scene_id"][i])).object(int(d["object_id"][i])).label == "couch")
+    scene = debug_dataset.scene(int(d["scene_id"][i]))
+    couch = scene.object(int(d["object_id"][i]))
+    ch = Chainer.__new__(Chainer)
+    ch.scene = scene
+    centre, fwd, along, surf = couch.surface_world("seat")
+    r, q = Chainer.to_world(d["root"][i, -1:], d["rot6d"][i, -1:], d["frame"][i].tolist())   # a seated pose on it
+    tgt = ch.placed("sit", couch, (r[0], q[0]), centre[:2] + 0.1 * along, float(couch.yaw))
+    q = q[0]
+    mode = (0.58, 0.0, 0.0)
+    start, _ = Chainer.start_of(tgt, mode)
+    for off_along, off_fwd in [(0.1, 0.0), (0.0, 0.05), (0.0, 0.5), (5.0, 0.0)]:
+        body = torch.tensor([[*(start + off_along * along + off_fwd * fwd), 0.9]], dtype=torch.float32)
+        moved = ch.fit_to_body("sit", couch, LongMotion(body, q[None]), tgt, mode)
+        d = moved[0][:2].numpy() - tgt[0][:2].numpy()
+        room = surf.width / 2 - 0.45
+        assert abs(float(np.dot(moved[0][:2].numpy() - centre[:2], along))) <= room + 1e-4      # stays on the seat
+        assert -0.03 - 1e-4 <= float(d @ fwd) <= 0.08 + 1e-4                                   # a little in depth
+        if off_along == 0.1:
+            assert abs(float(d @ along) - 0.1) < 1e-3 and abs(float(d @ fwd)) < 1e-3
+        if off_fwd == 0.05:
+            assert abs(float(d @ fwd) - 0.05) < 1e-3
+    assert torch.allclose(ch.fit_to_body("sit", couch, LongMotion(torch.tensor([[*start, 0.9]], dtype=torch.float32),
+                                                                  q[None]), tgt, mode)[0], tgt[0])  # already there
