@@ -357,10 +357,11 @@ class Chainer:
                 s = dist[np.minimum(at, len(dist) - 1)]
                 pts = np.stack([np.interp(s, arc, dense[:, 0]), np.interp(s, arc, dense[:, 1])], -1)
                 path = np.concatenate([motion.root[-1:, :2].numpy(), pts])        # (T', 2)
-                # the piece that arrives: where it stops, the next clip starts (more samples)
+                # the piece that arrives: where it stops, the next clip starts (8x the samples: with 4x,
+                # 12 lists of bench long ended their legs 14.1 cm from the goal on average, with 8x 10.1 cm)
                 last = at[-1] >= len(dist) - 1
                 r, q = self.clip(motion, self.loco, "walk", pts.mean(0), path_w=path,
-                                 candidates=4 * self.candidates if last else None)
+                                 candidates=8 * self.candidates if last else None)
                 seg = Segment(command, "locomotion", "walk", 0, 0, path=path)
                 full_r = torch.cat([motion.root[-self.f:], r])
                 seg.path_err_cm = 100 * float(metrics.path_error(full_r[None], torch.tensor(path, dtype=torch.float32)[None], self.f)[0])
