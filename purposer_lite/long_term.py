@@ -108,17 +108,13 @@ def handover_offsets(ds, split: str = "train") -> dict:
     """Where the dataset's sit / lie / stand_up clips start, seen from their final pose:
     ``{(action, label): [(dx, dy, dyaw), ...]}``, the median of each mode (a mode per sign of
     the turn when clips turn by more than 45 degrees, e.g. lying down to the left or right).
-    Stand-up clips that start lying (getting up from a bed) are the action ``"get_up"``. Lie clips
-    start standing at the front edge, whatever the bed's depth: ``("lie", label, "edge")`` is how
-    far in front of the edge (m), the median."""
+    Lie clips start standing at the front edge, whatever the bed's depth: ``("lie", label, "edge")``
+    is how far in front of the edge (m), the median."""
     labels, split = ds.manifest["object_labels"], ds.splits[split]
-    lying = rot6d_to_matrix(split["rot6d"][:, 0, 0])[:, 2, 2] < 0.5          # pelvis up axis not up at the start
     out = {}
-    for a in HANDOVER_ACTIONS + ("get_up",):
-        act = split["action"] == ACTIONS.index("stand_up" if a == "get_up" else a)
-        act = act & (lying if a == "get_up" else ~lying if a == "stand_up" else torch.ones_like(act))
+    for a in HANDOVER_ACTIONS:
         for li, label in enumerate(labels):
-            m = act & (split["object_label"] == li)
+            m = (split["action"] == ACTIONS.index(a)) & (split["object_label"] == li)
             if int(m.sum()) < 3:
                 continue
             r, q = split["root"][m], split["rot6d"][m]
@@ -133,10 +129,9 @@ def handover_offsets(ds, split: str = "train") -> dict:
                 ahead = []
                 for i in torch.nonzero(m)[:, 0].tolist():
                     obj = ds.scene(int(split["scene_id"][i])).object(int(split["object_id"][i]))
-                    centre, fwd, _, surf = obj.surface_world("seat")
-                    front = np.dot(obj.to_world(np.array([surf.cx + surf.depth / 2, surf.cy, 0.0]))[:2] - centre[:2], fwd)
+                    centre, fwd, _, surf = obj.surface_world("seat")       # the front edge: depth / 2 ahead
                     start = clip_to_world(split["root"][i, :1].numpy(), split["frame"][i].tolist())[0, :2]
-                    ahead.append(float(np.dot(start - centre[:2], fwd) - front))
+                    ahead.append(float(np.dot(start - centre[:2], fwd) - surf.depth / 2))
                 out[(a, label, "edge")] = float(np.median(ahead))
     return out
 
@@ -316,15 +311,16 @@ class Chainer:
         """Distance walked at each frame, ``(n,)``, from a standstill to a standstill ``length`` m
         away: speeding up over ``ramp`` s, slowing down over the last ``stop`` s (a trapezoid, or a
         triangle when the walk is short), as the dataset's walks start and stop."""
-        def covered(total):                        # distance covered by the profile that lasts `total` s
+        def covered(total):                        # distance walked by each frame of a profile lasting `total` s
             tt = np.arange(0, total + 1 / fps, 1 / fps)
             v = speed * np.clip(np.minimum(tt / ramp, (total - tt) / stop), 0, 1)
-            return tt, np.r_[0, np.cumsum((v[1:] + v[:-1]) / 2 / fps)]
+            return np.r_[0, np.cumsum((v[1:] + v[:-1]) / 2 / fps)]
         lo, hi = 0.0, length / speed + ramp + stop + 1.0
         for _ in range(40):                        # the duration whose profile covers `length`
             mid = (lo + hi) / 2
-            lo, hi = (mid, hi) if covered(mid)[1][-1] < length else (lo, mid)
-        return np.minimum(covered(hi)[1] * length / max(covered(hi)[1][-1], 1e-9), length)
+            lo, hi = (mid, hi) if covered(mid)[-1] < length else (lo, mid)
+        d = covered(hi)
+        return np.minimum(d * length / max(d[-1], 1e-9), length)
 
     def walk_to(self, motion, goal_xy, command, out_dir=None, ramp=0.5, leg=1.4):
         """Walk (locomotion clips along an A* path) from a standstill to a standstill at ``goal_xy``.
@@ -398,15 +394,15 @@ class Chainer:
         all start seated, and one chained from lying flails: joint jumps of 9-16 times the dataset's
         99th percentile), so: a fresh lie-down clip from where the last one started (standing at
         the edge) towards the pose we lie in now, played backwards, its first frame moved onto the
-        current one (a lie-down played backwards is how people get up, and how ``data_synth``
-        would script it)."""
+        current one (a lie-down played backwards is how people get up)."""
         lie = next(s for s in reversed(motion.segments) if s.action == "lie")
         before = LongMotion(motion.root[:lie.start], motion.rot6d[:lie.start])
         now = (motion.root[-1].clone(), motion.rot6d[-1].clone())
         r, q = self.clip(before, self.inter, "lie", now[0][:2].numpy(), target_w=now)
         r, q = torch.flip(r, [0]), torch.flip(q, [0])
-        r = r + (motion.root[-1] - r[0])
-        stand = (before.root[-1] + (motion.root[-1] - r[0]), before.rot6d[-1])
+        shift = motion.root[-1] - r[0]
+        r = r + shift
+        stand = (before.root[-1] + shift, before.rot6d[-1])          # where it ends: that start, moved alike
         seg = Segment(command, "interaction", "stand_up", 0, 0, object_id=obj.id, target=stand)
         tj = motion_joints(stand[0][None, None], stand[1][None, None])[0, 0]
         seg.target_err_cm = 100 * float(metrics.target_error(motion_joints(r[None, -1:], q[None, -1:]), tj[None])[0])
@@ -456,15 +452,10 @@ class Chainer:
                 return tgt, xy, yaw
         return tgt, self.approach_spot(obj), float(obj.yaw)
 
-    def stand_target(self, obj, pose, lying: bool = False):
-        """A standing pose where the dataset's stand-up clips end, seen from the seated pose (or
-        the lying one, ``lying``: clips that get up from a bed). They end facing out of the object's
-        front, as its seated poses face: of the modes, the one that ends facing that way."""
-        lying = lying and ("get_up", obj.label) in self.handover     # a dataset with clips that get up
-        modes = self.handover[("get_up" if lying else "stand_up", obj.label)]
-        yaw_now = float(heading(pose[1][0])) if lying else float(obj.yaw)
-        ends = [self.end_of(pose[0][:2].numpy(), yaw_now, m) for m in modes]
-        xy, yaw = min(ends, key=lambda e: abs(np.angle(np.exp(1j * (e[1] - obj.yaw)))))
+    def stand_target(self, obj, seated):
+        """A standing pose where the dataset's stand-up clips end, seen from the seated pose (they
+        end facing out of the object's front, as its seated poses face)."""
+        xy, yaw = self.end_of(seated[0][:2].numpy(), float(obj.yaw), self.handover[("stand_up", obj.label)][0])
         return self.placed("stand_up", obj, self.sample_target("stand_up", obj), xy, yaw)
 
     def fit_to_body(self, action, obj, motion, target, mode, depth=(-0.03, 0.08)):
@@ -514,9 +505,8 @@ class Chainer:
         pelvis goes and which end the head goes to; walk to where its clip starts, turn, lie down."""
         lie = self.sample_target("lie", obj)
         centre, fwd, along, surf = obj.surface_world("seat")
-        front = float(np.dot(obj.to_world(np.array([surf.cx + surf.depth / 2, surf.cy, 0.0]))[:2] - centre[:2], fwd))
-        edge = self.handover.get(("lie", obj.label, "edge"), 0.12)
-        xy = centre[:2] + self.along_of(obj, lie) * along + (front + edge) * fwd
+        edge = self.handover[("lie", obj.label, "edge")]
+        xy = centre[:2] + self.along_of(obj, lie) * along + (surf.depth / 2 + edge) * fwd   # the front edge + edge
         yaw = float(obj.yaw)
         if np.linalg.norm(xy - motion.root[-1, :2].numpy()) > 0.05:
             self.walk_to(motion, xy, cmd, out_dir=fwd)
@@ -574,11 +564,11 @@ def generate_long_term(scene, commands, vq, loco, inter, targets, start=None, se
             continue                                     # already doing it
         if on is not None:                              # stand up first (also to lie down where we sit:
                                                         # the dataset's lie clips start standing)
-            if state == "lie" and ("get_up", on.label) not in ch.handover:
+            if state == "lie":
                 ch.get_up(motion, on, f"stand_up:{on.label}")
             else:
                 ch.interact(motion, "stand_up", on, f"stand_up:{on.label}",
-                            target=ch.stand_target(on, (motion.root[-1], motion.rot6d[-1]), lying=state == "lie"))
+                            target=ch.stand_target(on, (motion.root[-1], motion.rot6d[-1])))
             on = state = None
         if action == "walk":
             spot = ch.approach_spot(obj)
