@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from data_synth.rotations import rot6d_to_matrix
+from purposer_lite.features import motion_joints
 from purposer_lite.long_term import CommandError, check_names, parse_commands, resolve
 from purposer_lite.targets import (TargetConfig, TargetPoseVAE, condition_vector, from_object_frame, sample_targets,
                                    target_training_set, to_object_frame, train_targets)
@@ -86,8 +87,12 @@ def test_handover_offsets_follow_the_data(debug_dataset):
     ho = handover_offsets(debug_dataset)
     assert ho, "the debug dataset has sit / lie / stand_up clips"
     for key, modes in ho.items():
-        if len(key) == 3:                # ("lie", label, "edge"): lie clips start standing just in front of the edge
-            assert key[0] == "lie" and key[2] == "edge" and 0.0 < modes < 0.3, (key, modes)
+        if len(key) == 3 and key[2] == "edge":     # lie clips start standing just in front of the edge
+            assert key[0] == "lie" and 0.0 < modes < 0.3, (key, modes)
+            continue
+        if len(key) == 3:                # ("lie", label, "spot"): the pelvis lies a little towards the head end,
+            lo, hi, depth = modes        # on the centre line (data_synth: 0.125 +- 0.05 m)
+            assert key[0] == "lie" and key[2] == "spot" and 0.0 < lo < hi < 0.3 and abs(depth) < 0.02, (key, modes)
             continue
         action, label = key
         for dx, dy, dyaw in modes:
@@ -211,3 +216,92 @@ def test_fit_to_body_moves_the_target_within_the_seat(debug_dataset):
             assert abs(float(d @ fwd) - 0.05) < 1e-3
     assert torch.allclose(ch.fit_to_body("sit", couch, LongMotion(torch.tensor([[*start, 0.9]], dtype=torch.float32),
                                                                   q[None]), tgt, mode)[0], tgt[0])  # already there
+
+
+def _couch_sit(debug_dataset):
+    """A scene, its couch, and a seated pose from the dataset on it (room coordinates)."""
+    from purposer_lite.long_term import Chainer
+
+    from data_synth.actions import ACTIONS
+
+    d = debug_dataset.train
+    i = next(i for i in range(len(d["action"])) if ACTIONS[int(d["action"][i])] == "sit"
+             and debug_dataset.scene(int(d["scene_id"][i])).object(int(d["object_id"][i])).label == "couch")
+    scene = debug_dataset.scene(int(d["scene_id"][i]))
+    r, q = Chainer.to_world(d["root"][i, -1:], d["rot6d"][i, -1:], d["frame"][i].tolist())
+    return scene, scene.object(int(d["object_id"][i])), (r[0], q[0])
+
+
+def test_move_on_never_sets_a_target_down_on_the_backrest(debug_dataset):
+    """Pushed towards the backrest, a seated target is not lifted onto it (place_on would set it
+    down on whatever is under it): the move is halved until it is not lifted."""
+    from purposer_lite.long_term import Chainer, heading
+
+    scene, couch, seated = _couch_sit(debug_dataset)
+    ch = Chainer.__new__(Chainer)
+    ch.scene = scene
+    centre, fwd, along, surf = couch.surface_world("seat")
+    tgt = ch.placed("sit", couch, seated, centre[:2], float(couch.yaw))
+    yaw = float(heading(tgt[1][0]))
+    back = ch.move_on("sit", couch, tgt, tgt[0][:2].numpy() - 0.5 * fwd, yaw, depth=(-0.5, 0.5))
+    z = float(ch.placed("sit", couch, tgt, tgt[0][:2].numpy(), yaw)[0][2])    # set down again where it is
+    assert float(back[0][2]) - z <= 0.03 + 1e-6                             # not lifted onto the backrest
+    assert ch.penetration(back) <= ch.penetration(tgt) + 0.005
+    front = ch.move_on("sit", couch, tgt, tgt[0][:2].numpy() + 0.05 * fwd, yaw, depth=(-0.5, 0.5))
+    assert abs(float((front[0][:2] - tgt[0][:2]).numpy() @ fwd) - 0.05) < 1e-3   # a free move is made in full
+
+
+def test_refit_standing_moves_a_little_and_keeps_the_heading(scene, grid):
+    from purposer_lite.long_term import Chainer, heading
+
+    ch = Chainer.__new__(Chainer)
+    ch.scene = scene
+    xy = grid.random_free_point(np.random.default_rng(0))
+    q = torch.zeros(22, 6)
+    q[:, 0] = q[:, 4] = 1
+    tgt = (torch.tensor([*xy, 0.93], dtype=torch.float32), q)
+    moved = ch.refit_standing(radius=0.1)(tgt, xy + np.array([0.5, 0.0]), 1.0)
+    assert np.allclose(moved[0][:2].numpy(), xy + np.array([0.1, 0.0]), atol=1e-5) or \
+        np.linalg.norm(moved[0][:2].numpy() - xy) < 0.1                       # (halved if it would touch furniture)
+    assert abs(float(moved[0][2]) - 0.93) < 1e-6
+    assert abs(float(heading(moved[1][0]))) < 1e-5                          # a turn's heading is its purpose
+    turned = ch.refit_standing(radius=0.1, turn=np.deg2rad(10))(tgt, xy, 1.0)
+    assert abs(float(heading(turned[1][0])) - np.deg2rad(10)) < 1e-5
+
+
+def test_a_refitted_clip_reports_the_target_it_was_made_for(debug_dataset):
+    """With untrained models every sample misses, so the planner moves the sit target (a refit) and
+    draws again: the segment then carries the moved target, still on the seat, moved a few cm only;
+    without a refit it carries the target it was given."""
+    from purposer_lite.autoencoder import MotionVQ, VQConfig
+    from purposer_lite.gpt import GPTConfig, PurposerGPT
+    from purposer_lite.long_term import Chainer, LongMotion
+    from purposer_lite.train_gpt import gpt_config_for
+
+    from data_synth.actions import generate_clip
+    from data_synth.navigation import OccupancyGrid
+
+    scene, couch, seated = _couch_sit(debug_dataset)
+    torch.manual_seed(0)
+    vq = MotionVQ(VQConfig(width=32, groups=3, codes=11, code_dim=4)).eval()
+    small = dict(n_layer=1, n_head=2, n_embd=32, point_width=16)
+    loco = PurposerGPT(gpt_config_for(vq, 64, GPTConfig.locomotion(**small))).eval()
+    inter = PurposerGPT(gpt_config_for(vq, 64, GPTConfig.interaction(**small))).eval()
+    ch = Chainer(scene, vq, loco, inter, TargetPoseVAE(TargetConfig(width=32)).eval(), candidates=2, rounds=1,
+                 max_rounds=4)
+    tgt = ch.placed("sit", couch, seated, seated[0][:2].numpy(), float(couch.yaw))
+    idle = generate_clip(scene, OccupancyGrid(scene), "idle", np.random.default_rng(0), frames=8)
+    for refit in (None, ch.refit_on("sit", couch, depth=0.1)):
+        motion = LongMotion(torch.as_tensor(idle.root[:2]), torch.as_tensor(idle.rot6d[:2]))
+        ch.draws = 0
+        ch.interact(motion, "sit", couch, "sit:couch", target=tgt, refit=refit)
+        seg = motion.segments[-1]
+        assert 1 <= ch.draws <= 4
+        moved = (seg.target[0] - tgt[0]).numpy()
+        if refit is None:
+            assert np.allclose(moved, 0)
+        else:
+            assert 0.01 < np.linalg.norm(moved[:2]) <= 2 * 0.15 + 1e-4 and moved[2] <= 2 * 0.03 + 0.05  # (+ set down)
+        tj = motion_joints(seg.target[0][None, None], seg.target[1][None, None])
+        end = motion_joints(motion.root[None, -1:], motion.rot6d[None, -1:])
+        assert abs(seg.target_err_cm - 100 * float((tj - end).norm(dim=-1).mean())) < 1e-3   # its error is against it
