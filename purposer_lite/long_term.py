@@ -251,12 +251,14 @@ class Chainer:
 
     # --- one clip -------------------------------------------------------------------------------
     def clip(self, motion: LongMotion, model, action: str, centre_xy, path_w=None, target_w=None, candidates=None,
-             refit=None, refits: int = 2):
+             refit=None, refits: int = 2, touch=None):
         """Generate one clip after ``motion``; returns its new frames in room coordinates.
 
         ``refit(target, xy, yaw)``: where on its object the target may move, given where the
         samples land (room frame); called at most ``refits`` times, when the best sample of a draw
-        misses by more than the bound. The target the clip was made for is ``self.clip_target``."""
+        misses by more than the bound. The target the clip was made for is ``self.clip_target``.
+        ``touch``: an object id the final frame must touch (within 2 cm, the contact metric's
+        threshold), or else the sample counts as outside its bound."""
         last_r, last_q = motion.root[-self.f:], motion.rot6d[-self.f:]
         frame = self.frame_of(last_r, last_q)
         obs_r, obs_q = self.to_clip(last_r, last_q, frame)
@@ -294,7 +296,7 @@ class Chainer:
         # miss so far (the model's bias from this start), and `refit` may move the target
         bound = self.bounds["interaction" if tr is not None else "locomotion"]
         best_r = best_q = best_t = None
-        best_s = best_e = float("inf")
+        best_s, best_out = float("inf"), True
         aim = torch.zeros(path.shape[1], 2) if path is not None else torch.zeros(2)
         for n in range(self.max_rounds):
             idx = sample(model, conditions(aim), k=candidates or self.candidates, observed=observed,
@@ -316,14 +318,17 @@ class Chainer:
                 score, err = err + 2 * end, torch.maximum(err, end)
                 better = torch.argsort(score)[:max(1, len(score) // 2)]            # the better half
                 miss = (r[better, self.f - 1::self.f, :2] - path).mean(0)          # (T', 2)
-            score = score + (err > bound).float()
+            outside = err > bound
+            if touch is not None:
+                outside = outside | (self.final_distance(r[:, -1], q[:, -1], frame, touch) >= 0.02)
+            score = score + outside.float()
             k = int(score.argmin())
             if float(score[k]) < best_s:
-                best_s, best_e, best_r, best_q, best_t = float(score[k]), float(err[k]), r[k], q[k], target_w
+                best_s, best_out, best_r, best_q, best_t = float(score[k]), bool(outside[k]), r[k], q[k], target_w
             self.draws += 1
-            if best_s <= self.tolerance or (n + 1 >= self.rounds and best_e <= bound):
+            if best_s <= self.tolerance or (n + 1 >= self.rounds and not best_out):
                 break
-            if refit is not None and refits > 0 and best_e > bound and n + 1 < self.max_rounds:
+            if refit is not None and refits > 0 and best_out and n + 1 < self.max_rounds:
                 # the interaction model follows its start more than its target (a target moved by
                 # 10 cm moved its samples' ends by 1-12 mm on test clips): put the target where the
                 # better half of the samples lands, as far as the object allows, and draw again
@@ -345,6 +350,11 @@ class Chainer:
         r, q = self.to_world(best_r, best_q, frame)
         r = r + (motion.root[-1] - r[self.f - 1])          # meet the motion so far exactly (float round-off)
         return r[self.f:], q[self.f:]
+
+    def final_distance(self, root, rot6d, frame, object_id) -> torch.Tensor:
+        """Distance from the bodies ``root (K, 3)``, ``rot6d (K, J, 6)`` (clip frame) to an object, ``(K,)``."""
+        r, q = self.to_world(root, rot6d, frame)
+        return metrics.min_distance(self.scene, body_surface_from_motion(r, q), [object_id])
 
     def append(self, motion, r, q, seg: Segment, blend: int = 4):
         # cross-fade the first frames from the last pose so far: the decoder reproduces the observed
@@ -465,7 +475,7 @@ class Chainer:
             target = sample_targets(self.targets, self.scene, action, obj.id, seed=int(self.rng.integers(2**31)))
             target = (target[0][0], target[1][0])
         r, q = self.clip(motion, self.inter, action, target[0][:2].numpy(), target_w=target, candidates=candidates,
-                         refit=refit)
+                         refit=refit, touch=obj.id if action in ("sit", "lie") else None)
         target = self.clip_target
         seg = Segment(command, "interaction", action, 0, 0, object_id=obj.id if obj is not None else -1, target=target)
         tj = motion_joints(target[0][None, None], target[1][None, None])[0, 0]

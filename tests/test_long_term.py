@@ -305,3 +305,18 @@ def test_a_refitted_clip_reports_the_target_it_was_made_for(debug_dataset):
         tj = motion_joints(seg.target[0][None, None], seg.target[1][None, None])
         end = motion_joints(motion.root[None, -1:], motion.rot6d[None, -1:])
         assert abs(seg.target_err_cm - 100 * float((tj - end).norm(dim=-1).mean())) < 1e-3   # its error is against it
+
+
+def test_final_distance_tells_a_seated_body_from_a_floating_one(debug_dataset):
+    """The touch test of interaction samples: a dataset's seated pose touches its couch (the
+    contact metric's 2 cm), the same pose 0.3 m above and 0.4 m in front of it does not."""
+    from purposer_lite.long_term import Chainer
+
+    scene, couch, (r, q) = _couch_sit(debug_dataset)
+    ch = Chainer.__new__(Chainer)
+    ch.scene = scene
+    frame = (0.5, -0.2, 0.7)                                             # any clip frame
+    away = torch.tensor([*(0.4 * couch.surface_world("seat")[1][:2]), 0.3], dtype=torch.float32)
+    cr, cq = Chainer.to_clip(torch.stack([r, r + away]), torch.stack([q, q]), frame)
+    d = ch.final_distance(cr, cq, frame, couch.id)
+    assert d.shape == (2,) and float(d[0]) < 0.02 and float(d[1]) > 0.1
