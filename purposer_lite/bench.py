@@ -156,6 +156,7 @@ def bench_long(args) -> dict:
                        n=len(v), within_bound=round(sum(x <= bound.get(k, 8.0) for x in v) / len(v), 3))
                for k, v in sorted(errs.items())}
     all_t = [x for k, v in errs.items() if k.startswith("target_") for x in v]
+    inside = [x <= bound.get(k, 8.0) for k, v in errs.items() for x in v]
     contacts = [r["contact"] for r in runs if r["contact"] is not None]
     return dict(lists=len(runs), candidates=args.candidates,
                 path_err_cm_mean=summary.get("path_walk", {}).get("mean"), path_err_cm_max=summary.get("path_walk", {}).get("max"),
@@ -163,7 +164,9 @@ def bench_long(args) -> dict:
                 seam_jump_ratio_max=max(r["seam_jump_ratio"] for r in runs),
                 contact=round(statistics.mean(contacts), 3) if contacts else None,
                 noncollision=round(statistics.mean(r["noncollision"] for r in runs), 4),
-                generate_seconds_median=round(statistics.median(seconds), 2), by_kind=summary, runs=runs,
+                generate_seconds_median=round(statistics.median(seconds), 2),
+                segments_within_bound=round(sum(inside) / len(inside), 3), segments_outside_bound=len(inside) - sum(inside),
+                by_kind=summary, runs=runs,
                 bounds_cm=dict(path=10.0, target=8.0))
 
 

@@ -694,7 +694,8 @@ def generate_long_term(scene, commands, vq, loco, inter, targets, start=None, se
     (default: the values measured on the tiny preset). Each clip is the best of ``candidates``
     samples, drawn again while the best misses its target or path end by more than ``tolerance``
     metres (``rounds`` draws), and on while its error is above the stage-2 bound of its kind
-    (``STAGE2_BOUNDS``: path 10 cm, target 8 cm), ``max_rounds`` draws at most."""
+    (``STAGE2_BOUNDS``: path 10 cm, target 8 cm) or a sit / lie sample does not touch its object,
+    ``max_rounds`` draws at most."""
     resolve(scene, commands)
     ch = Chainer(scene, vq, loco, inter, targets, seed=seed, temperature=temperature, candidates=candidates,
                  handover=handover, rounds=rounds, tolerance=tolerance, max_rounds=max_rounds)
