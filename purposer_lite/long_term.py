@@ -442,12 +442,18 @@ class Chainer:
                 # the piece that arrives: where it stops, the next clip starts (8x the samples: with 4x,
                 # 12 lists of bench long ended their legs 14.1 cm from the goal on average, with 8x 10.1 cm)
                 last = at[-1] >= len(dist) - 1
-                r, q = self.clip(motion, self.loco, "walk", pts.mean(0), path_w=path,
-                                 candidates=8 * self.candidates if last else None)
-                seg = Segment(command, "locomotion", "walk", 0, 0, path=path)
-                full_r = torch.cat([motion.root[-self.f:], r])
-                seg.path_err_cm = 100 * float(metrics.path_error(full_r[None], torch.tensor(path, dtype=torch.float32)[None], self.f)[0])
-                self.append(motion, r, q, seg)
+                best = None
+                for _ in range(2):                # a piece outside its bound is drawn once more, afresh
+                    r, q = self.clip(motion, self.loco, "walk", pts.mean(0), path_w=path,
+                                     candidates=8 * self.candidates if last else None)
+                    seg = Segment(command, "locomotion", "walk", 0, 0, path=path)
+                    full_r = torch.cat([motion.root[-self.f:], r])
+                    seg.path_err_cm = 100 * float(metrics.path_error(full_r[None], torch.tensor(path, dtype=torch.float32)[None], self.f)[0])
+                    if best is None or seg.path_err_cm < best[2].path_err_cm:
+                        best = (r, q, seg)
+                    if seg.path_err_cm <= 100 * self.bounds["locomotion"]:
+                        break
+                self.append(motion, *best)
                 pieces += 1
 
     def turn_to(self, motion, yaw, command, max_turn=np.deg2rad(110), min_turn=np.deg2rad(30), tries=3):
@@ -462,13 +468,30 @@ class Chainer:
                 return
             parts = 2 if abs(delta) > max_turn else 1
             for _ in range(parts):
-                # the target: standing where the body is, turned, feet side by side (the current
-                # pose turned kept a walk's last stride: its feet were 30-57 cm from the turn's)
-                r0 = motion.root[-1]
-                now = float(heading(motion.rot6d[-1, 0]))
-                target = repose(self.standing[0], self.standing[1], r0[:2].numpy(), now + delta / parts)
-                self.interact(motion, "idle", None, command, target=target, candidates=4 * self.candidates,
-                              refit=self.refit_standing())
+                self.turn_once(motion, float(heading(motion.rot6d[-1, 0])) + delta / parts, command)
+
+    def turn_once(self, motion, yaw, command, splits: int = 1):
+        """One idle clip that turns to ``yaw``. Its target: standing where the body is, turned,
+        feet side by side (the current pose turned kept a walk's last stride: its feet were
+        30-57 cm from the turn's). A clip still outside its bound after all its draws is undone
+        and the turn taken in two halves (``splits`` times at most)."""
+        r0 = motion.root[-1]
+        now = float(heading(motion.rot6d[-1, 0]))
+        target = repose(self.standing[0], self.standing[1], r0[:2].numpy(), yaw)
+        self.interact(motion, "idle", None, command, target=target, candidates=4 * self.candidates,
+                      refit=self.refit_standing())
+        if splits > 0 and motion.segments[-1].target_err_cm > 100 * self.bounds["interaction"]:
+            self.undo(motion)
+            half = now + float(np.angle(np.exp(1j * (yaw - now)))) / 2
+            self.turn_once(motion, half, command, splits - 1)
+            self.turn_once(motion, yaw, command, splits - 1)
+
+    @staticmethod
+    def undo(motion):
+        """Remove the last clip from ``motion``."""
+        seg = motion.segments.pop()
+        motion.seams.pop()
+        motion.root, motion.rot6d = motion.root[:seg.start], motion.rot6d[:seg.start]
 
     def interact(self, motion, action, obj, command, target=None, candidates=None, refit=None):
         if target is None:

@@ -320,3 +320,19 @@ def test_final_distance_tells_a_seated_body_from_a_floating_one(debug_dataset):
     cr, cq = Chainer.to_clip(torch.stack([r, r + away]), torch.stack([q, q]), frame)
     d = ch.final_distance(cr, cq, frame, couch.id)
     assert d.shape == (2,) and float(d[0]) < 0.02 and float(d[1]) > 0.1
+
+
+def test_undo_removes_the_last_clip():
+    """A turn outside its bound is undone (and taken in halves): undo restores the motion before it."""
+    from purposer_lite.long_term import Chainer, LongMotion, Segment
+
+    q = torch.zeros(5, 22, 6)
+    q[..., 0] = q[..., 4] = 1
+    m = LongMotion(torch.zeros(5, 3), q.clone())
+    ch = Chainer.__new__(Chainer)
+    ch.append(m, torch.ones(4, 3), q[:4].clone(), Segment("a", "interaction", "idle", 0, 0))
+    ch.append(m, 2 * torch.ones(3, 3), q[:3].clone(), Segment("b", "interaction", "idle", 0, 0))
+    assert len(m.root) == 12 and m.seams == [5, 9] and [s.command for s in m.segments] == ["a", "b"]
+    Chainer.undo(m)
+    assert len(m.root) == len(m.rot6d) == 9 and m.seams == [5] and [s.command for s in m.segments] == ["a"]
+    assert torch.equal(m.root[5:], torch.ones(4, 3))
