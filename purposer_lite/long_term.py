@@ -330,8 +330,9 @@ class Chainer:
                 break
             if refit is not None and refits > 0 and best_out and n + 1 < self.max_rounds:
                 # the interaction model follows its start more than its target (a target moved by
-                # 10 cm moved its samples' ends by 1-12 mm on test clips): put the target where the
-                # better half of the samples lands, as far as the object allows, and draw again
+                # 10 cm moved its samples' mean end by under 1 mm (lie) to 6 mm (sit) on test clips):
+                # put the target where the better half of the samples lands, as far as the object
+                # allows, and draw again
                 top = torch.argsort(score)[:max(1, len(score) // 2)]
                 xy = clip_to_world(r[top, -1, :2].mean(0, keepdim=True).numpy(), frame)[0, :2]
                 h = heading(q[top, -1, 0])
@@ -669,7 +670,7 @@ class Chainer:
         from the middle towards the head end). Walk to where the clip starts and turn; then the
         target moves to where the dataset's lie clips end seen from their start (level with it,
         0.44-0.51 m across a couch, 0.84-0.96 m across a bed, p10-p90): the lie model follows its
-        start and barely its target (a target moved by 10 cm moved its ends by 1 mm on test clips)."""
+        start and barely its target (a target moved by 10 cm moved its ends by under 1 mm on test clips)."""
         lie = self.sample_target("lie", obj)
         centre, fwd, along, surf = obj.surface_world("bed")
         head = surf.head_dir or 1
