@@ -16,11 +16,14 @@ minimum, since T / T' = 2):
 - to reach that start, an A* path from the current position, walked by the *locomotion*
   configuration (path + target XY) in legs of at most 1.4 m, each one clip from a
   standstill to a standstill (the dataset's walks all start from one), then a turn on the
-  spot (an idle clip of the interaction configuration towards the current pose, turned);
+  spot (an idle clip of the interaction configuration towards a standing pose, turned);
 - leaving a seat or bed, one first stands up (also to lie down on the couch one sits on);
 - every clip is the best of several samples (closest to its target or path end), drawn
   again while the best one misses by more than a tolerance, and on while it is still
-  outside the stage-2 bound of its kind.
+  outside the stage-2 bound of its kind (or, sitting or lying, does not touch its object);
+  each new draw aims off by the mean miss, and since the interaction model follows its
+  start far more than its target, a target may move a few cm on its object to where the
+  samples land (``refit_on``, ``refit_standing``).
 
 Each clip is generated in its own canonical frame (the first observed frame at the
 origin, facing +x), decoded, mapped back to the room, and appended without its 2 observed
