@@ -40,6 +40,7 @@ import torch
 from data_synth.actions import ACTIONS, generate_clip
 from data_synth.dataset import clip_to_world, rotate_xy, world_to_clip
 from data_synth.furniture import AFFORDANCES, LABELS
+from data_synth.locomotion import wrap
 from data_synth.navigation import OccupancyGrid, PathError, resample_path
 from data_synth.rotations import matrix_to_rot6d, rot6d_to_matrix, rot_z
 from data_synth.stats import body_surface_from_motion
@@ -137,21 +138,16 @@ def handover_offsets(ds, split: str = "train") -> dict:
             groups = [dyaw < 0, dyaw >= 0] if np.median(np.abs(dyaw)) > np.pi / 4 else [np.ones(len(dyaw), bool)]
             out[(a, label)] = [(float(np.median(off[g, 0])), float(np.median(off[g, 1])), float(np.median(dyaw[g])))
                                for g in groups if g.sum()]
-            if a == "lie":                             # how far in front of the front edge lie clips start
-                ahead = []
+            if a == "lie":          # how far in front of the front edge lie clips start, where the pelvis lies
+                ahead, spot = [], []
                 for i in torch.nonzero(m)[:, 0].tolist():
                     obj = ds.scene(int(split["scene_id"][i])).object(int(split["object_id"][i]))
-                    centre, fwd, _, surf = obj.surface_world("seat")       # the front edge: depth / 2 ahead
-                    start = clip_to_world(split["root"][i, :1].numpy(), split["frame"][i].tolist())[0, :2]
+                    centre, fwd, along, surf = obj.surface_world("bed")       # the front edge: depth / 2 ahead
+                    start, end = clip_to_world(split["root"][i, [0, -1]].numpy(), split["frame"][i].tolist())[:, :2]
                     ahead.append(float(np.dot(start - centre[:2], fwd) - surf.depth / 2))
-                out[(a, label, "edge")] = float(np.median(ahead))
-                spot = []                              # where the pelvis lies: along (towards the head), depth
-                for i in torch.nonzero(m)[:, 0].tolist():
-                    obj = ds.scene(int(split["scene_id"][i])).object(int(split["object_id"][i]))
-                    centre, fwd, along, surf = obj.surface_world("bed")
-                    end = clip_to_world(split["root"][i, -1:].numpy(), split["frame"][i].tolist())[0, :2]
-                    spot.append(((surf.head_dir or 1) * float(np.dot(end - centre[:2], along)),
+                    spot.append(((surf.head_dir or 1) * float(np.dot(end - centre[:2], along)),   # towards the head
                                  float(np.dot(end - centre[:2], fwd))))
+                out[(a, label, "edge")] = float(np.median(ahead))
                 spot = np.array(spot)
                 lo, hi = np.percentile(spot[:, 0], [5, 95])
                 out[(a, label, "spot")] = (float(lo), float(hi), float(np.median(spot[:, 1])))
@@ -466,8 +462,7 @@ class Chainer:
         ends ``min_turn`` or more off is turned again (``tries`` turns at most): the clip after it
         starts from this heading (a lie clip begun 30 degrees askew missed its target by 36 cm)."""
         for _ in range(tries):
-            delta = float(yaw - heading(motion.rot6d[-1, 0]))
-            delta = (delta + np.pi) % (2 * np.pi) - np.pi
+            delta = float(wrap(yaw - float(heading(motion.rot6d[-1, 0]))))
             if abs(delta) < min_turn:
                 return
             parts = 2 if abs(delta) > max_turn else 1
@@ -486,7 +481,7 @@ class Chainer:
                       refit=self.refit_standing())
         if splits > 0 and motion.segments[-1].target_err_cm > 100 * self.bounds["interaction"]:
             self.undo(motion)
-            half = now + float(np.angle(np.exp(1j * (yaw - now)))) / 2
+            half = now + float(wrap(yaw - now)) / 2
             self.turn_once(motion, half, command, splits - 1)
             self.turn_once(motion, yaw, command, splits - 1)
 
@@ -578,7 +573,7 @@ class Chainer:
         xy, yaw = self.end_of(seated[0][:2].numpy(), float(obj.yaw), self.handover[("stand_up", obj.label)][0])
         return self.placed("stand_up", obj, self.sample_target("stand_up", obj), xy, yaw)
 
-    def fit_to_body(self, action, obj, motion, target, mode, depth=(-0.03, 0.08), turn=0.0, span=None):
+    def fit_to_body(self, action, obj, motion, target, mode, depth=(-0.03, 0.08), turn=0.0):
         """``target`` moved on the object so that its clip starts where the body now is: walking
         and turning end some cm and degrees off the planned start, and the dataset's clips of one
         action all start at the same offset from their end (``mode``). The move is bounded as in
@@ -588,24 +583,23 @@ class Chainer:
         dx, dy, dyaw = mode
         yaw = float(heading(target[1][0]))
         want_yaw = float(heading(motion.rot6d[-1, 0])) - dyaw            # the heading the clip will end in
-        rot = float(np.clip(np.angle(np.exp(1j * (want_yaw - yaw))), -turn, turn))
+        rot = float(np.clip(wrap(want_yaw - yaw), -turn, turn))
         want = motion.root[-1, :2].numpy() - rotate_xy(np.array([dx, dy]), yaw + rot)
-        return self.move_on(action, obj, target, want, yaw + rot, depth, span)
+        return self.move_on(action, obj, target, want, yaw + rot, depth)
 
-    def move_on(self, action, obj, target, xy, yaw, depth=(-0.03, 0.08), span=None):
+    def move_on(self, action, obj, target, xy, yaw, depth=(-0.03, 0.08)):
         """``target`` moved towards ``xy`` / turned to ``yaw`` on its object and set down on it again:
-        along the seat or mattress only within ``span`` (m from its centre; default: where the
-        dataset seats people, ``data_synth.actions._seat_spot``), in depth only ``depth`` m
+        along the seat or mattress only within the span where the dataset seats people
+        (``data_synth.actions._seat_spot``; a chair: a few cm either side), in depth only ``depth`` m
         (towards the front, positive: sitting further forward is fine, further back is the
         backrest); a move that pushes the body into furniture is halved until it does not."""
         yaw0 = float(heading(target[1][0]))
-        rot = float(np.angle(np.exp(1j * (yaw - yaw0))))
+        rot = float(wrap(yaw - yaw0))
         centre, fwd, along, surf = obj.surface_world("seat" if obj.item.seat is not None else "bed")
-        room = max(0.06, surf.width / 2 - 0.45)                    # (a chair: a few cm either side)
-        span = (-room, room) if span is None else span
+        room = max(0.06, surf.width / 2 - 0.45)
         now = float(np.dot(target[0][:2].numpy() - centre[:2], along))
         move = np.asarray(xy, float) - target[0][:2].numpy()
-        shift = (float(np.clip(now + np.dot(move, along), *span)) - now) * along + \
+        shift = (float(np.clip(now + np.dot(move, along), -room, room)) - now) * along + \
             float(np.clip(np.dot(move, fwd), *depth)) * fwd
         if np.linalg.norm(shift) < 0.01 and abs(rot) < np.deg2rad(1):
             return target
@@ -619,17 +613,22 @@ class Chainer:
             shift, rot = shift / 2, rot / 2
         return target
 
+    @staticmethod
+    def toward(target, xy, yaw, radius, turn):
+        """Where a refit moves ``target``: towards ``xy`` by at most ``radius`` m, towards ``yaw`` by
+        at most ``turn`` rad; ``(xy, yaw)``."""
+        now = target[0][:2].numpy()
+        move = np.asarray(xy, float) - now
+        move = move * min(1.0, radius / max(float(np.linalg.norm(move)), 1e-9))
+        yaw0 = float(heading(target[1][0]))
+        return now + move, yaw0 + float(np.clip(wrap(yaw - yaw0), -turn, turn))
+
     def refit_on(self, action, obj, radius=0.15, depth=0.1, turn=np.deg2rad(10)):
         """A ``clip`` refit: the target moved on its object towards where the samples land, by at
         most ``radius`` m (``depth`` m of it across the object) and ``turn`` rad, along it within
         ``move_on``'s span."""
         def refit(target, xy, yaw):
-            now = target[0][:2].numpy()
-            move = np.asarray(xy, float) - now
-            move = move * min(1.0, radius / max(float(np.linalg.norm(move)), 1e-9))
-            yaw0 = float(heading(target[1][0]))
-            yaw = yaw0 + float(np.clip(np.angle(np.exp(1j * (yaw - yaw0))), -turn, turn))
-            return self.move_on(action, obj, target, now + move, yaw, depth=(-depth, depth))
+            return self.move_on(action, obj, target, *self.toward(target, xy, yaw, radius, turn), depth=(-depth, depth))
         return refit
 
     def refit_standing(self, radius=0.1, turn=0.0):
@@ -638,16 +637,13 @@ class Chainer:
         stays clear of furniture (people shuffle a little while they turn or get up; where
         exactly they stand is the planner's choice)."""
         def refit(target, xy, yaw):
-            move = np.asarray(xy, float) - target[0][:2].numpy()
-            move = move * min(1.0, radius / max(float(np.linalg.norm(move)), 1e-9))
-            yaw0 = float(heading(target[1][0]))
-            yaw = yaw0 + float(np.clip(np.angle(np.exp(1j * (yaw - yaw0))), -turn, turn))
+            xy, yaw = self.toward(target, xy, yaw, radius, turn)
+            now, yaw0 = target[0][:2].numpy(), float(heading(target[1][0]))
             base = self.penetration(target)
-            for _ in range(4):
-                moved = repose(target[0], target[1], target[0][:2].numpy() + move, yaw)
+            for k in range(4):                         # halved while it would touch furniture
+                moved = repose(target[0], target[1], now + (xy - now) / 2 ** k, float(yaw0 + wrap(yaw - yaw0) / 2 ** k))
                 if self.penetration(moved) <= base + 0.005:
                     return moved
-                move, yaw = move / 2, yaw0 + (yaw - yaw0) / 2
             return target
         return refit
 
@@ -688,7 +684,7 @@ class Chainer:
         self.turn_to(motion, yaw, f"turn ({cmd})", min_turn=np.deg2rad(10))   # lie clips start square to the bed
         lie_yaw = float(heading(lie[1][0]))
         mode = min(self.handover[("lie", obj.label)],                          # lying down to this side
-                   key=lambda m: abs(np.angle(np.exp(1j * (m[2] - (yaw - lie_yaw))))))
+                   key=lambda m: abs(float(wrap(m[2] - (yaw - lie_yaw)))))
         tgt = self.fit_to_body("lie", obj, motion, lie, mode, depth=(-0.2, 0.2), turn=np.deg2rad(15))
         self.interact(motion, "lie", obj, cmd, target=tgt, candidates=4 * self.candidates,
                       refit=self.refit_on("lie", obj))
