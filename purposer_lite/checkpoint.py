@@ -12,11 +12,15 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+from contextlib import contextmanager
 from pathlib import Path
 
 import torch
 
 FORMAT = 1
+# Part of every cache key: raise it when a change to the training code changes the weights that the
+# same configs give, so that caches made before it are not read as if they held today's models.
+WEIGHTS_VERSION = 2
 
 
 class CheckpointError(RuntimeError):
@@ -65,8 +69,28 @@ def load_state(model: torch.nn.Module, blob: dict, path="checkpoint") -> torch.n
 
 
 def config_key(*parts) -> str:
-    """A short stable hash of JSON-able parts (configs, data hashes, training settings)."""
-    return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()[:16]
+    """A short stable hash of JSON-able parts (configs, data hashes, training settings) and
+    ``WEIGHTS_VERSION``."""
+    return hashlib.sha256(json.dumps([WEIGHTS_VERSION, *parts], sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+@contextmanager
+def reproducible(seed: int):
+    """Train inside this and the weights depend on ``seed`` alone, not on what ran before.
+
+    The global RNG is seeded for the block and restored after it, and torch uses its deterministic
+    kernels: without them two CPU runs of 30 auto-encoder steps already differed by 3e-5, and a
+    full run by whole units. The cache relies on it: one key, one set of weights, whoever trains
+    them and whatever ran before in the process.
+    """
+    was, warn_only = torch.are_deterministic_algorithms_enabled(), torch.is_deterministic_algorithms_warn_only_enabled()
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        torch.use_deterministic_algorithms(True, warn_only=True)
+        try:
+            yield
+        finally:
+            torch.use_deterministic_algorithms(was, warn_only=warn_only)
 
 
 def cache_dir() -> Path:

@@ -19,7 +19,7 @@ from tqdm.auto import tqdm
 from data_synth.skeleton import NUM_JOINTS
 
 from . import metrics
-from .checkpoint import CheckpointError, cache_dir, config_key, load_checkpoint, load_state, save_checkpoint
+from .checkpoint import CheckpointError, cache_dir, config_key, load_checkpoint, load_state, reproducible, save_checkpoint
 
 POSE_DIM = (NUM_JOINTS - 1) * 6
 
@@ -107,8 +107,9 @@ def pretrained_pose_prior(ds, cfg: PosePriorConfig = PosePriorConfig(), progress
     if path.exists() and not retrain:
         blob = load_checkpoint(path, "pose_prior", cfg.to_dict())
         return load_state(PoseVAE(cfg), blob, path).eval(), dict(blob["meta"], cached=True, path=str(path))
-    model = PoseVAE(cfg)
-    info = train_pose_prior(model, ds.train["rot6d"], progress)
+    with reproducible(cfg.seed):
+        model = PoseVAE(cfg)
+        info = train_pose_prior(model, ds.train["rot6d"], progress)
     save_checkpoint(path, "pose_prior", cfg.to_dict(), model, meta=info)
     return model, dict(info, cached=False, path=str(path))
 

@@ -31,7 +31,7 @@ from data_synth.phases import CONTACT_GAP
 from data_synth.rotations import matrix_to_rot6d, rot6d_to_matrix, rot_z
 from data_synth.stats import body_surface_from_motion
 
-from .checkpoint import cache_dir, config_key, load_checkpoint, load_state, save_checkpoint
+from .checkpoint import cache_dir, config_key, load_checkpoint, load_state, reproducible, save_checkpoint
 from .features import motion_joints
 from .train_vq import one_cycle
 
@@ -174,9 +174,9 @@ def pretrained_targets(ds, cfg: TargetConfig = TargetConfig(), progress=True, re
         blob = load_checkpoint(path, "targets", cfg.to_dict())
         return load_state(TargetPoseVAE(cfg), blob, path).eval(), dict(blob["meta"], cached=True, path=str(path))
     x, c = target_training_set(ds)
-    torch.manual_seed(cfg.seed)                  # the initial weights too, not only the batches
-    model = TargetPoseVAE(cfg)
-    info = train_targets(model, x, c, on_step=on_step, progress=progress)
+    with reproducible(cfg.seed):                 # the initial weights too, not only the batches
+        model = TargetPoseVAE(cfg)
+        info = train_targets(model, x, c, on_step=on_step, progress=progress)
     save_checkpoint(path, "targets", cfg.to_dict(), model, meta=info)
     return model, dict(info, cached=False, path=str(path))
 

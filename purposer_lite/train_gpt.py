@@ -8,7 +8,7 @@ import torch
 from tqdm.auto import tqdm
 
 from .autoencoder import MotionVQ
-from .checkpoint import CheckpointError, cache_dir, config_key, load_checkpoint, load_state, save_checkpoint
+from .checkpoint import CheckpointError, cache_dir, config_key, load_checkpoint, load_state, reproducible, save_checkpoint
 from .conditioning import conditions_from_split
 from .gpt import GPTConfig, PurposerGPT
 from .train_vq import default_device, one_cycle
@@ -97,8 +97,8 @@ def pretrained_gpt(ds, vq: MotionVQ, vq_path: str, cfg: GPTConfig, train: GPTTra
         model = load_gpt(path, cfg).to(device).eval()
         return model, dict(load_checkpoint(path, "gpt")["meta"], cached=True, path=str(path))
     idx = encode_split(vq, ds.train) if idx is None else idx
-    torch.manual_seed(train.seed)             # the initial weights depend on the seed only, not on what ran before
-    model = PurposerGPT(cfg)
-    info = train_gpt(model, idx, ds.train, train, device=device, on_step=on_step, progress=progress, desc=desc, vq=vq)
+    with reproducible(train.seed):            # the initial weights too depend on the seed only
+        model = PurposerGPT(cfg)
+        info = train_gpt(model, idx, ds.train, train, device=device, on_step=on_step, progress=progress, desc=desc, vq=vq)
     save_checkpoint(path, "gpt", cfg.to_dict(), model, meta=dict(info, vq=str(vq_path)))
     return model, dict(info, cached=False, path=str(path))

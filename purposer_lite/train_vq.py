@@ -14,7 +14,7 @@ import torch
 from tqdm.auto import tqdm
 
 from .autoencoder import MotionVQ, VQConfig
-from .checkpoint import CheckpointError, cache_dir, config_key, load_checkpoint, load_state, save_checkpoint
+from .checkpoint import CheckpointError, cache_dir, config_key, load_checkpoint, load_state, reproducible, save_checkpoint
 from .features import features_to_motion, motion_joints, motion_to_features
 from .quantizer import ProductQuantizer
 
@@ -136,7 +136,8 @@ def pretrained_vq(ds, cfg: VQConfig = VQConfig(), train: VQTrainConfig = VQTrain
     if path.exists() and not retrain:
         model = load_vq(path, cfg)
         return model.to(device or default_device()).eval(), dict(load_checkpoint(path, "vq")["meta"], cached=True, path=str(path))
-    model = MotionVQ(cfg)
-    info = train_vq(model, ds.train, train, device=device, on_step=on_step, progress=progress)
+    with reproducible(train.seed):            # the initial weights too depend on the seed only
+        model = MotionVQ(cfg)
+        info = train_vq(model, ds.train, train, device=device, on_step=on_step, progress=progress)
     save_checkpoint(path, "vq", cfg.to_dict(), model, meta=dict(info, data=ds.manifest["config_hash"]))
     return model, dict(info, cached=False, path=str(path))

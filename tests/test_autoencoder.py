@@ -167,3 +167,26 @@ def test_short_runs_train_whatever_the_step_count():
             assert max(lrs) > 0.5 and lrs[-1] < 0.1, (steps, lrs)                   # up to the peak and back down
     opt = torch.optim.SGD([torch.nn.Parameter(torch.zeros(1))], lr=1.0)
     assert one_cycle(opt, 1.0, 1800, warmup=0.05).total_steps == 1800             # long runs: the schedule as before
+
+
+def test_cached_training_depends_on_the_seed_alone(tmp_path, monkeypatch, debug_dataset):
+    """One cache key, one set of weights: whatever consumed the global RNG before, training from
+    the cache's entry point gives equal weights, and leaves the caller's RNG where it was."""
+    from purposer_lite.train_vq import pretrained_vq
+
+    monkeypatch.setenv("PURPOSER_LITE_CACHE", str(tmp_path))
+    train = VQTrainConfig(steps=12, batch_size=8, reset_every=5)
+    weights = []
+    for before in (1, 2):
+        torch.manual_seed(before)
+        torch.rand(before * 10)                      # some earlier work that used the global RNG
+        state = torch.get_rng_state()
+        model, info = pretrained_vq(debug_dataset, SMALL, train, progress=False, retrain=True)
+        assert not info["cached"]
+        assert torch.equal(torch.get_rng_state(), state)                              # the caller's RNG untouched
+        weights.append(model.state_dict())
+    assert not torch.are_deterministic_algorithms_enabled()                           # the global switch restored
+    assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
+    other, _ = pretrained_vq(debug_dataset, SMALL, VQTrainConfig(steps=12, batch_size=8, reset_every=5, seed=1),
+                             progress=False)
+    assert not torch.equal(other.state_dict()["quantizer.codebooks"], weights[0]["quantizer.codebooks"])
