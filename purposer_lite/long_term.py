@@ -70,6 +70,9 @@ DEFAULT_HANDOVER = {
 # The stage-2 bounds (issue 4, ``bench gpt``): path error of a locomotion clip, target error of an
 # interaction clip (m). A clip whose best sample is above its bound is drawn again.
 STAGE2_BOUNDS = {"locomotion": 0.10, "interaction": 0.08}
+# how far below standing height the pelvis may go while walking (m): the dataset's walks stay
+# within 9 cm of it (their lowest pelvis, 1st percentile: 84.8 cm against 93.5 standing)
+WALK_SINK = 0.09
 
 
 class CommandError(ValueError):
@@ -255,7 +258,8 @@ class Chainer:
 
         ``refit(target, xy, yaw)``: where on its object the target may move, given where the
         samples land (room frame); called at most ``refits`` times, when the best sample of a draw
-        misses by more than the bound. The target the clip was made for is ``self.clip_target``.
+        misses by more than the bound. The target the clip was made for is ``self.clip_target``,
+        whether its best sample is still outside its bound ``self.clip_outside``.
         ``touch``: an object id the final frame must touch (within 2 cm, the contact metric's
         threshold), or else the sample counts as outside its bound."""
         last_r, last_q = motion.root[-self.f:], motion.rot6d[-self.f:]
@@ -309,15 +313,11 @@ class Chainer:
                 turn = heading(q[:, -1, 0]) - heading(tq[0, 0])
                 score = err + (0.5 if action == "idle" else 0.2) * torch.atan2(torch.sin(turn), torch.cos(turn)).abs()
                 miss = (r[:, -1, :2] - tr[0, :2]).mean(0)                            # (2,)
+                outside = err > bound
             else:
-                # follow the path, and above all end where it ends (the next clip starts there):
-                # both must be within the bound
-                err = metrics.path_error(r, path.expand(len(r), -1, -1), self.f)
-                end = (r[:, -1, :2] - path[:, -1]).norm(dim=-1)
-                score, err = err + 2 * end, torch.maximum(err, end)
+                score, outside = self.walk_score(r, path, bound)
                 better = torch.argsort(score)[:max(1, len(score) // 2)]            # the better half
                 miss = (r[better, self.f - 1::self.f, :2] - path).mean(0)          # (T', 2)
-            outside = err > bound
             if touch is not None:
                 outside = outside | (self.final_distance(r[:, -1], q[:, -1], frame, touch) >= 0.02)
             score = score + outside.float()
@@ -346,10 +346,21 @@ class Chainer:
             # that misses by more cannot reach the target from here
             aim = aim + 0.7 * miss
             aim = aim * torch.clamp(0.3 / aim.norm(dim=-1, keepdim=True).clamp_min(1e-9), max=1.0)
-        self.clip_target = best_t
+        self.clip_target, self.clip_outside = best_t, best_out
         r, q = self.to_world(best_r, best_q, frame)
         r = r + (motion.root[-1] - r[self.f - 1])          # meet the motion so far exactly (float round-off)
         return r[self.f:], q[self.f:]
+
+    def walk_score(self, r, path, bound):
+        """Scores of walk samples ``r (K, T, 3)`` along ``path (1, T', 2)`` (clip frame), and which
+        are outside ``bound``: follow the path, and above all end where it ends (the next clip
+        starts there), both within the bound; and stay upright all the way (the pelvis at most
+        ``WALK_SINK`` below standing height): the next clip follows its start, and a walk that
+        sank to a seat's height (62 cm, seen) handed it a crouch it did not get out of."""
+        err = metrics.path_error(r, path.expand(len(r), -1, -1), self.f)
+        end = (r[:, -1, :2] - path[:, -1]).norm(dim=-1)
+        sink = (self.standing[0][2] - WALK_SINK - r[:, self.f:, 2].min(1).values).clamp_min(0)
+        return err + 2 * end + 2 * sink, (torch.maximum(err, end) > bound) | (sink > 0)
 
     def final_distance(self, root, rot6d, frame, object_id) -> torch.Tensor:
         """Distance from the bodies ``root (K, 3)``, ``rot6d (K, J, 6)`` (clip frame) to an object, ``(K,)``."""
@@ -408,7 +419,7 @@ class Chainer:
         d = covered(hi)
         return np.minimum(d * length / max(d[-1], 1e-9), length)
 
-    def walk_to(self, motion, goal_xy, command, out_dir=None, ramp=0.5, leg=1.4):
+    def walk_to(self, motion, goal_xy, command, out_dir=None, ramp=0.5, leg=1.4, splits: int = 1):
         """Walk (locomotion clips along an A* path) from a standstill to a standstill at ``goal_xy``.
 
         Every walk clip of the dataset starts from a standstill, so a clip chained mid-stride is
@@ -417,7 +428,8 @@ class Chainer:
         clip from a standstill to a standstill (``walk_profile``, the speed set so that the leg ends
         0.2 s before its clip does; walking at the dataset's pace and standing still for the rest of
         the clip ended twice as far off: the dataset has no walks shorter than 1.3 m); a leg too
-        long for one clip continues in pieces."""
+        long for one clip continues in pieces. A piece still outside its bound after its draws
+        sends the rest of the route to be walked in legs half as long (``splits`` times at most)."""
         start = motion.root[-1, :2].numpy().astype(float)
         dense = resample_path(self.route(start, goal_xy, out_dir), 400)
         arc = np.r_[0, np.cumsum(np.linalg.norm(np.diff(dense, axis=0), axis=1))]
@@ -449,11 +461,14 @@ class Chainer:
                     seg = Segment(command, "locomotion", "walk", 0, 0, path=path)
                     full_r = torch.cat([motion.root[-self.f:], r])
                     seg.path_err_cm = 100 * float(metrics.path_error(full_r[None], torch.tensor(path, dtype=torch.float32)[None], self.f)[0])
-                    if best is None or seg.path_err_cm < best[2].path_err_cm:
-                        best = (r, q, seg)
-                    if seg.path_err_cm <= 100 * self.bounds["locomotion"]:
+                    if best is None or (self.clip_outside, seg.path_err_cm) < best[0]:
+                        best = ((self.clip_outside, seg.path_err_cm), r, q, seg)
+                    if not self.clip_outside:
                         break
-                self.append(motion, *best)
+                if best[0][0] and splits > 0 and a1 - a0 > 2 * 0.25:
+                    # still outside: walk the rest of the route again, in legs half as long
+                    return self.walk_to(motion, goal_xy, command, out_dir, ramp, leg=(a1 - a0) / 2, splits=splits - 1)
+                self.append(motion, *best[1:])
                 pieces += 1
 
     def turn_to(self, motion, yaw, command, max_turn=np.deg2rad(110), min_turn=np.deg2rad(30), tries=3):

@@ -336,3 +336,27 @@ def test_undo_removes_the_last_clip():
     Chainer.undo(m)
     assert len(m.root) == len(m.rot6d) == 9 and m.seams == [5] and [s.command for s in m.segments] == ["a"]
     assert torch.equal(m.root[5:], torch.ones(4, 3))
+
+
+def test_a_walk_that_sinks_is_outside_its_bound():
+    """Walk samples are scored on the path, the end point and posture: one that follows its path
+    but sinks to a seat's height on the way (the next clip would start crouched) is outside the
+    bound; the same walk upright is within it, and one that ends 15 cm off is outside."""
+    from purposer_lite.long_term import STAGE2_BOUNDS, WALK_SINK, Chainer
+
+    ch = Chainer.__new__(Chainer)
+    ch.f, ch.standing = 4, (torch.tensor([0.0, 0.0, 0.935]), torch.zeros(22, 6))
+    T = 32
+    x = torch.linspace(0, 1.2, T)
+    upright = torch.stack([x, torch.zeros(T), torch.full((T,), 0.93)], -1)
+    sunk = upright.clone()
+    sunk[T // 2:, 2] = 0.62
+    off = upright.clone()
+    off[-4:, 1] = 0.15
+    dip = upright.clone()
+    dip[T // 2, 2] = 0.935 - WALK_SINK + 0.005                          # within the allowed dip
+    r = torch.stack([upright, sunk, off, dip])
+    path = upright[ch.f - 1::ch.f, :2][None]                             # (1, T', 2): the steps' positions
+    score, outside = ch.walk_score(r, path, STAGE2_BOUNDS["locomotion"])
+    assert outside.tolist() == [False, True, True, False]
+    assert float(score[0]) < 1e-6 and abs(float(score[1]) - 2 * (0.935 - WALK_SINK - 0.62)) < 1e-5
