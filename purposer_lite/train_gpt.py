@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import torch
 from tqdm.auto import tqdm
@@ -90,7 +91,8 @@ def pretrained_gpt(ds, vq: MotionVQ, vq_path: str, cfg: GPTConfig, train: GPTTra
                    retrain: bool = False, desc: str = "GPT"):
     """A GPT trained on ``ds`` (indices from ``vq``), from the cache when one was trained before."""
     cfg = gpt_config_for(vq, ds.frames, cfg)
-    key = config_key(cfg.to_dict(), asdict(train), ds.manifest["config_hash"], str(vq_path))
+    # the auto-encoder by its file name (itself a key), not its path: a cache moved elsewhere still hits
+    key = config_key(cfg.to_dict(), asdict(train), ds.manifest["config_hash"], Path(vq_path).name)
     path = cache_dir() / f"gpt-{key}.pt"
     device = device or default_device()
     if path.exists() and not retrain:

@@ -217,3 +217,30 @@ def test_pointnet_training_shortcut_is_exact():
     net.proj(net.mlp(torch.cat([pts, onehot], -1)).max(dim=1).values).square().sum().backward()
     for a, p in zip(fast, net.parameters()):
         assert torch.allclose(a, p.grad, atol=1e-5)
+
+
+def test_cached_gpt_survives_a_moved_cache_and_trains_reproducibly(tmp_path, monkeypatch, debug_dataset):
+    """The cache key names the auto-encoder by its file, not its path: a cache copied elsewhere is
+    still read, not retrained; and a retrain gives the same weights whatever ran before."""
+    import shutil
+
+    from purposer_lite.autoencoder import MotionVQ, VQConfig
+    from purposer_lite.checkpoint import save_checkpoint
+    from purposer_lite.train_gpt import GPTTrainConfig, pretrained_gpt
+
+    torch.manual_seed(0)
+    vq = MotionVQ(VQConfig(width=32, groups=3, codes=11, code_dim=4)).eval()
+    cfg, train = GPTConfig.locomotion(n_layer=1, n_head=2, n_embd=32, point_width=16), GPTTrainConfig(steps=3, batch_size=4)
+    first = tmp_path / "a"
+    monkeypatch.setenv("PURPOSER_LITE_CACHE", str(first))
+    vq_path = save_checkpoint(first / "models" / "vq-test.pt", "vq", vq.cfg.to_dict(), vq)
+    torch.rand(7)
+    gpt, info = pretrained_gpt(debug_dataset, vq, vq_path, cfg, train, progress=False)
+    assert not info["cached"]
+    moved = tmp_path / "b"
+    shutil.copytree(first, moved)
+    monkeypatch.setenv("PURPOSER_LITE_CACHE", str(moved))
+    again, info = pretrained_gpt(debug_dataset, vq, moved / "models" / "vq-test.pt", cfg, train, progress=False)
+    assert info["cached"] and info["path"].startswith(str(moved))
+    retrained, _ = pretrained_gpt(debug_dataset, vq, vq_path, cfg, train, progress=False, retrain=True)
+    assert all(torch.equal(v, retrained.state_dict()[k]) for k, v in gpt.state_dict().items())
