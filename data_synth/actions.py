@@ -1,11 +1,22 @@
 """Procedural actions in a scene: walk, sit, stand_up, lie, idle.
 
-Each action is composed of phases (``phases.py``: walk/turn with planted
-feet, lower onto a seat, lie back, rise, hold), posed with leg IK, then cut to
-a fixed length: clips that *end* in an interaction (sit, lie) keep their last
-frames, the others keep their first frames, the way HUMANISE clips are short
-motions around one interaction. Style (speed, step length, stance, lean, arm
-swing, timing) is drawn per clip from the seeded generator.
+Each action is a *performance* composed of phases (``phases.py``: walk/turn with
+planted feet, lower onto a seat, lie back, rise, hold), posed with leg IK, and a
+clip is a window of it, the way HUMANISE clips are short motions around one
+interaction:
+
+- sit and lie clips end in the interaction (held a few frames, sometimes up to a second); the performance
+  starts 0.3 to 2.5 m from the seat or bed, anywhere around it and facing anywhere,
+  so the window may start standing, mid-stride or mid-turn;
+- walk clips are windows of a longer walk from a standstill to a standstill: its start, its
+  end, or a random offset, so they may start or end mid-stride;
+- stand_up clips start seated (held a random time), idle clips start standing.
+
+Where the body ends relative to where the clip starts must vary, or a model conditioned
+on a target pose learns that the pose says nothing new and ignores it (DESIGN.md): the
+seat spot, how deep and how turned one sits, the feet, the lying spot, depth and turn are
+drawn independently. Style (speed, step length, stance, lean, arm swing, timing) is
+drawn per clip from the seeded generator.
 """
 from __future__ import annotations
 
@@ -83,23 +94,33 @@ def generate_clip(scene: Scene, grid: OccupancyGrid, action: str, rng: np.random
     style = Style.sample(rng)
     obj = cands[int(rng.integers(len(cands)))] if cands else None
     if action == "walk":
-        targets, route, end_aligned = _walk(grid, style, rng, frames)
+        targets, route, window = _walk(grid, style, rng, frames)
     elif action == "idle":
-        targets, route, end_aligned = _idle(grid, style, rng)
+        targets, route, window = _idle(grid, style, rng)
     elif action == "sit":
-        targets, route, end_aligned = _sit(scene, grid, obj, style, rng)
+        targets, route, window = _sit(scene, grid, obj, style, rng)
     elif action == "stand_up":
-        targets, route, end_aligned = _stand_up(scene, obj, style, rng)
+        targets, route, window = _stand_up(scene, grid, obj, style, rng)
     else:
-        targets, route, end_aligned = _lie(scene, grid, obj, style, rng)
-    n = len(targets.root_pos)
-    if n < frames:   # pad with a still pose on the side that is cut otherwise
-        pad = ph.hold(targets, frames - n, at=0 if end_aligned else -1)
-        targets = ph.cat([pad, targets] if end_aligned else [targets, pad])
-    idx = np.arange(len(targets.root_pos))
-    idx = idx[-frames:] if end_aligned else idx[:frames]
-    targets = ph.take(targets, idx)
+        targets, route, window = _lie(scene, grid, obj, style, rng)
+    targets = _window(targets, frames, window, rng)
     return _finish(scene, action, obj, targets, route, frames)
+
+
+def _window(t, frames: int, where: str, rng):
+    """The clip's ``frames`` of a performance: its last frames (``"end"``), its first (``"start"``),
+    or (``"any"``) either of them or a window at a random offset. A performance shorter than the clip is padded with
+    a still pose on the side the window would otherwise cut."""
+    n = len(t.root_pos)
+    if n < frames:
+        pad = ph.hold(t, frames - n, at=0 if where == "end" else -1)
+        return ph.cat([pad, t] if where == "end" else [t, pad])
+    if where == "any":                      # a third from the standstill, a fifth to it, the rest anywhere
+        where = rng.choice(["start", "end", "random"], p=[0.3, 0.2, 0.5])
+    off = {"end": n - frames, "start": 0}.get(where)
+    if off is None:
+        off = int(rng.integers(0, n - frames + 1))
+    return ph.take(t, np.arange(off, off + frames))
 
 
 def _finish(scene, action, obj, targets, route, frames) -> Clip:
@@ -126,27 +147,27 @@ def _finish(scene, action, obj, targets, route, frames) -> Clip:
 
 
 def _walk(grid, style, rng, frames):
+    """A walk from a standstill to a standstill, longer than the clip (it is cut at a random offset)."""
     speed = style.step_length / (style.step_time + style.double_support)
-    want = speed * frames / FPS * rng.uniform(0.8, 1.3)
+    want = speed * frames / FPS * rng.uniform(1.0, 1.8)
     start = grid.random_free_point(rng)
-    route = None
-    for _ in range(20):
+    dist, route_to = grid.routes_from(start)
+    route, best = None, 0.0
+    for _ in range(20):               # a reachable goal far enough away, else the farthest one drawn
         goal = grid.random_free_point(rng)
-        if np.linalg.norm(goal - start) < 0.6 * want:
+        d = float(np.linalg.norm(goal - start))
+        if d < max(best, 0.5) or not np.isfinite(dist[grid.cell(goal)]):
             continue
-        try:
-            route = grid.astar(start, goal)
+        route, best = goal, d
+        if d >= 0.6 * want:
             break
-        except PathError:
-            continue
-    if route is None:
-        route = np.array([start, start])
+    route = route_to(route) if route is not None else np.array([start, start])
     d0 = route[1] - route[0]
     yaw0 = np.arctan2(d0[1], d0[0]) + rng.uniform(-0.3, 0.3)
     feet = Feet.standing(start, yaw0, style.stance_width)
     steps, _ = plan_walk(feet, route, style)
     gait = execute_steps(feet, steps, style)
-    return ph.walk_targets(gait, style, rng), route, False
+    return ph.walk_targets(gait, style, rng), route, "any"
 
 
 def _idle(grid, style, rng):
@@ -162,54 +183,83 @@ def _idle(grid, style, rng):
     phase = np.linspace(0, rng.uniform(1, 3) * np.pi, n)
     rest.head_pitch = rest.head_pitch + 0.15 * np.sin(phase)       # look around a little
     rest.spine = rest.spine + np.stack([0.03 * np.sin(phase), np.zeros(n), 0.1 * np.sin(0.7 * phase)], -1)
-    return ph.cat([t, rest]), np.array([c, c]), False
+    return ph.cat([t, rest]), np.array([c, c]), "start"
 
 
 def _seat_spot(obj, rng):
+    """Where across the seat to sit (m from its centre): anywhere the body fits."""
     _, _, _, surf = obj.surface_world("seat")
-    room = max(0.0, surf.width / 2 - 0.45)
-    return rng.uniform(-room, room) if obj.label != "chair" else 0.0
+    room = max(0.0, surf.width / 2 - 0.3)
+    return rng.uniform(-room, room)
+
+
+def _start_near(grid, centre, fwd, rng, near=(0.3, 2.5)):
+    """A free start point ``near[0]`` to ``near[1]`` m from ``centre`` (the distance drawn uniformly,
+    then as many bearings tried as it takes, the distance shrinking only if none is free), anywhere
+    around it; closer than 0.9 m only in front (``fwd``), where the approach zone is."""
+    d = rng.uniform(*near)
+    for _ in range(6):
+        for _ in range(16):
+            a = rng.uniform(-np.pi, np.pi) if d >= 0.9 else np.arctan2(fwd[1], fwd[0]) + rng.uniform(-1.2, 1.2)
+            s = centre + d * np.array([np.cos(a), np.sin(a)])
+            if grid.is_free(s) or (d < 0.9 and bool(grid.scene.contains_xy(s, 0.3))
+                                   and float(grid.dist[grid.cell(s)]) > 0.2):
+                return s, d
+        d = max(near[0], 0.8 * d)
+    return None, None
 
 
 def _approach(grid, feet_goal: Feet, obj, style, rng):
-    """Walk from a free point to the given final feet spots (and heading).
+    """Walk from a start 0.3 to 2.5 m away (any direction, facing anywhere) onto the given final
+    feet spots and heading, ending in a pivot onto them (``locomotion.turn_steps``).
 
-    The turn happens a little in front of the spot (feet sweep wide while
-    turning), then one small step back per foot lands exactly on it.
-    """
+    Far starts go by A* to a free point in front of the item, then straight on; near ones (in
+    the approach zone in front of it, kept free of other items) go straight."""
     fwd = np.array([np.cos(obj.yaw), np.sin(obj.yaw)])
-    c = feet_goal.center() + 0.2 * fwd
     side = np.array([-fwd[1], fwd[0]])
-    route = [c]
+    c = feet_goal.center() + 0.12 * fwd
+    route = None
     for _ in range(12):
-        a = c + fwd * rng.uniform(0.45, 0.85) + side * rng.uniform(-0.6, 0.6)
+        s, d = _start_near(grid, feet_goal.center(), fwd, rng)
+        if s is None:
+            break
+        if d < 0.9:
+            route = np.array([s, c])
+            break
+        u = (s - c) / max(np.linalg.norm(s - c), 1e-9)
+        if grid.line_free(s, c + 0.45 * u) and np.dot(u, fwd) > 0.2:
+            route = np.array([s, c])             # in sight of the spot, from in front: straight there
+            break
+        # the last free point before the seat: mostly beside the spot, so that the walk arrives
+        # side-on and a quarter turn, not a half turn, faces it away from the seat
+        a = c + fwd * rng.uniform(0.1, 0.45) + side * rng.choice([-1, 1]) * rng.uniform(0.35, 0.8)
         if not grid.is_free(a):
             continue
-        start = None
-        for _ in range(10):
-            s = grid.random_free_point(rng)
-            if 0.4 < np.linalg.norm(s - a) < 2.2:
-                start = s
-                break
-        if start is None:
-            route = [a, c]
-            break
         try:
-            route = list(grid.astar(start, a)) + [c]
+            route = np.concatenate([grid.astar(s, a), [c]])
             break
         except PathError:
             continue
-    route = np.array(route if len(route) > 1 else [c + fwd * 0.5, c])
+    if route is None or np.linalg.norm(route[-1] - route[0]) < 1e-3:
+        route = np.array([c + fwd * 0.5, c])
     d0 = route[1] - route[0]
-    feet = Feet.standing(route[0], np.arctan2(d0[1], d0[0]), style.stance_width)
+    face = np.arctan2(d0[1], d0[0])
+    yaw0 = face + rng.normal(0, 0.3) if rng.random() < 0.6 else rng.uniform(-np.pi, np.pi)
+    feet = Feet.standing(route[0], yaw0, style.stance_width)
     steps, _ = plan_walk(feet, route, style, final_feet=feet_goal)
     gait = execute_steps(feet, steps, style)
     return ph.walk_targets(gait, style, rng), route
 
 
-def _lower(standing, seated, rng):
-    """Frames from the end of a walk down onto the seat (feet stay planted)."""
-    n = int(rng.integers(20, 28))
+def _lower(walk, seated, rng, overlap: int = 0):
+    """Frames from a walk down onto the seat. The lowering starts ``overlap`` frames before the walk
+    ends (the pelvis already moves back and down while the last foot lands); the feet follow the
+    walk until it ends, then stay planted. Returns the walk's frames before the overlap and the
+    lowering, to be concatenated."""
+    overlap = int(np.clip(overlap, 0, len(walk.root_pos) - 1))
+    k = len(walk.root_pos) - 1 - overlap
+    standing = ph.take(walk, [k])
+    n = int(rng.integers(16, 25)) + overlap // 2
     u = np.arange(1, n + 1) / n
     back = minjerk(np.clip(u / 0.75, 0, 1))
     down = minjerk(np.clip((u - 0.12) / 0.88, 0, 1))
@@ -222,42 +272,63 @@ def _lower(standing, seated, rng):
     t.spine[:, 0] += 0.3 * bump
     t.ankles[:] = seated.ankles[0]
     t.foot_rot[:] = seated.foot_rot[0]
-    return t
+    t.ankles[:overlap] = walk.ankles[k + 1:]
+    t.foot_rot[:overlap] = walk.foot_rot[k + 1:]
+    return ph.take(walk, slice(0, k + 1)), t
+
+
+def _final_hold(rng) -> int:
+    """Frames an interaction is held at the end of its clip: mostly a few, sometimes up to a second
+    (then the clip starts later in the performance, close to the seat, often mid-turn)."""
+    return int(rng.integers(1, 7)) if rng.random() < 0.6 else int(rng.integers(7, 50))
 
 
 def _sit(scene, grid, obj, style, rng):
     seated, _ = ph.seated(scene, obj, _seat_spot(obj, rng), rng)
     walk, route = _approach(grid, ph.feet_of(seated), obj, style, rng)
-    low = _lower(walk, seated, rng)
-    return ph.cat([walk, low, ph.hold(seated, int(rng.integers(4, 12)))]), route, True
+    walk, low = _lower(walk, seated, rng, overlap=int(rng.integers(0, 13)))
+    return ph.cat([walk, low, ph.hold(seated, _final_hold(rng))]), route, "end"
 
 
-def _stand_up(scene, obj, style, rng):
+def _stand_up(scene, grid, obj, style, rng):
+    """Rise from a seat and walk off towards a free point 0.5 to 2 m away (any direction)."""
     seated, _ = ph.seated(scene, obj, _seat_spot(obj, rng), rng)
     feet = ph.feet_of(seated)
     fwd = np.array([np.cos(obj.yaw), np.sin(obj.yaw)])
     c = feet.center()
-    route = np.array([c, c + fwd * rng.uniform(0.5, 0.8)])
+    a = c + fwd * rng.uniform(0.5, 0.8)
+    route = np.array([c, a])
+    s, _ = _start_near(grid, a, fwd, rng, near=(0.3, 1.5))
+    if s is not None and grid.is_free(a):
+        try:
+            route = np.concatenate([[c], grid.astar(a, s)])
+        except PathError:
+            pass
     steps, _ = plan_walk(feet, route, style)
     gait = execute_steps(feet, steps, style)
     walk = ph.walk_targets(gait, style, rng)
-    rise = ph.take(_lower(ph.take(walk, [0]), seated, rng), slice(None, None, -1))
-    return ph.cat([ph.hold(seated, int(rng.integers(4, 15))), rise, walk]), route, False
+    rise = ph.take(_lower(ph.take(walk, [0]), seated, rng)[1], slice(None, None, -1))
+    return ph.cat([ph.hold(seated, int(rng.integers(4, 15))), rise, walk]), route, "start"
 
 
 def _lie(scene, grid, obj, style, rng):
+    """Sit on the edge (a spot of its own), lie back onto a spot drawn independently along the
+    mattress, at a drawn depth and turn."""
     _, _, _, surf = obj.surface_world("bed")
     head = surf.head_dir if surf.head_dir else 1
     # pelvis along the bed so that the body (0.75 m towards the head, 1.0 m towards the feet) fits
     lo, hi = -surf.width / 2 + 1.0, surf.width / 2 - 0.75
     if head < 0:
         lo, hi = -hi, -lo
-    along = float(np.clip(head * 0.125 + rng.uniform(-0.05, 0.05), lo, hi)) if lo <= hi else head * 0.125
-    seated, _ = ph.seated(scene, obj, along, rng, lean=0.0)
-    lying = ph.lying(scene, obj, along, head, rng)
+    along = float(rng.uniform(lo, hi)) if lo <= hi else (lo + hi) / 2
+    room = max(0.0, surf.depth / 2 - 0.32)                          # the body is about 0.5 m wide
+    depth = float(rng.uniform(-room, room))
+    turn = float(rng.uniform(-1, 1) * min(0.2, 0.5 * room + 0.05))
+    seated, _ = ph.seated(scene, obj, _seat_spot(obj, rng), rng, lean=0.0)
+    lying = ph.lying(scene, obj, along, head, rng, depth=depth, turn=turn)
     walk, route = _approach(grid, ph.feet_of(seated), obj, style, rng)
-    low = _lower(walk, seated, rng)
-    n = int(rng.integers(26, 34))
+    walk, low = _lower(walk, seated, rng, overlap=int(rng.integers(0, 13)))
+    n = int(rng.integers(24, 32))
     u = np.arange(1, n + 1) / n
     lie = ph.blend(seated, lying, n, {"root_rot": minjerk(u)})
     # feet: first up (clear the mattress edge), then across onto the bed
@@ -268,4 +339,4 @@ def _lie(scene, grid, obj, style, rng):
     xy = a0[None, :, :2] + minjerk((u - 0.2) / 0.8)[:, None, None] * (a1[None, :, :2] - a0[None, :, :2])
     lie.ankles = np.concatenate([xy, zu[..., None]], -1)
     lie = ph.lift_clear(scene, lie, [obj.id])   # other items are beyond the approach zone
-    return ph.cat([walk, low, lie, ph.hold(lying, int(rng.integers(4, 10)))]), route, True
+    return ph.cat([walk, low, lie, ph.hold(lying, _final_hold(rng))]), route, "end"

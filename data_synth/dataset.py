@@ -10,7 +10,7 @@ Layout of a dataset directory::
 
 Each clip is *canonicalised* (DESIGN.md data contract): the first-frame pelvis
 is above the origin and faces +x; its scene points are expressed in the same
-frame and cropped around the clip. ``frame[i] = (x0, y0, yaw0)`` maps a clip's
+frame and cropped around the first frame (``scene_crop``). ``frame[i] = (x0, y0, yaw0)`` maps a clip's
 coordinates back to its world room (:func:`clip_to_world`).
 """
 from __future__ import annotations
@@ -31,7 +31,7 @@ from .furniture import LABELS
 from .navigation import OccupancyGrid
 from .scene import POINT_LABELS, Scene, SceneConfig, generate_scene
 
-DATA_VERSION = 1
+DATA_VERSION = 2     # 2: windows of varied performances, cluttered rooms, crops centred on the first frame
 OBJECT_LABELS: tuple[str, ...] = ("none",) + LABELS
 SPLITS = ("train", "test")
 
@@ -137,18 +137,28 @@ def _canonicalise(clip, pts_world, labels_world, cfg: DatasetConfig, rng):
     # the root rotation turns with the frame: R' = Rz(-yaw0) R; its two stored columns rotate in xy
     for k in (0, 3):
         rot6d[:, 0, k:k + 2] = rotate_xy(rot6d[:, 0, k:k + 2], -frame[2])
-    # scene points around the clip, in the clip frame
-    centre = clip.root[:, :2].mean(0)
-    near = np.linalg.norm(pts_world[:, :2] - centre, axis=1) < cfg.crop_radius
+    points, labels = scene_crop(pts_world, labels_world, frame, cfg.points_per_clip, cfg.crop_radius, rng)
+    return dict(root=root, rot6d=rot6d.astype(np.float32), joints=joints, path=path,
+                foot_contact=clip.foot_contact, body_contact=clip.body_contact,
+                points=points.astype(np.float32), point_labels=labels.astype(np.uint8),
+                frame=frame.astype(np.float32))
+
+
+def scene_crop(pts_world: np.ndarray, labels_world: np.ndarray, frame, n: int, radius: float, rng):
+    """What a model sees of the room: ``n`` of its points ``(P, 3)`` within ``radius`` (m, in xy) of
+    the clip's first pelvis position ``frame[:2]``, in the clip frame ``(x0, y0, yaw0)``; returns
+    ``points (n, 3)`` and their ``labels (n,)``.
+
+    Centred on the first frame, never on later ones (DESIGN.md data contract): a crop centred on
+    the whole trajectory tells the model where the clip goes, and at generation time, where
+    the future is what is sampled, no such centre exists. Training (the dataset) and generation
+    (``purposer_lite.long_term``) both call this."""
+    near = np.linalg.norm(pts_world[:, :2] - np.asarray(frame[:2], float), axis=1) < radius
     idx = np.flatnonzero(near)
     if len(idx) == 0:
         idx = np.arange(len(pts_world))
-    pick = rng.choice(idx, cfg.points_per_clip, replace=len(idx) < cfg.points_per_clip)
-    points = world_to_clip(pts_world[pick], frame).astype(np.float32)
-    return dict(root=root, rot6d=rot6d.astype(np.float32), joints=joints, path=path,
-                foot_contact=clip.foot_contact, body_contact=clip.body_contact,
-                points=points, point_labels=labels_world[pick].astype(np.uint8),
-                frame=frame.astype(np.float32))
+    pick = rng.choice(idx, n, replace=len(idx) < n)
+    return world_to_clip(pts_world[pick], frame), labels_world[pick]
 
 
 def _actions_for(cfg: DatasetConfig, scene_idx: int, seed: int):

@@ -40,15 +40,15 @@ class Style:
     bob: float = 0.03           # knee flex below straight legs (m)
     arm_swing: float = 0.35     # radians per full stride
     lean: float = 0.06          # forward lean while walking (rad)
-    turn_step: float = np.deg2rad(80)  # max heading change per pair of turning steps
+    turn_step: float = np.deg2rad(90)  # max heading change per pair of turning steps
 
     @classmethod
     def sample(cls, rng: np.random.Generator) -> "Style":
-        return cls(step_length=rng.uniform(0.5, 0.72), step_time=rng.uniform(0.33, 0.42),
+        return cls(step_length=rng.uniform(0.52, 0.78), step_time=rng.uniform(0.33, 0.42),
                    double_support=rng.uniform(0.07, 0.12), stance_width=rng.uniform(0.15, 0.22),
                    lift=rng.uniform(0.05, 0.09), bob=rng.uniform(0.02, 0.05),
                    arm_swing=rng.uniform(0.2, 0.5), lean=rng.uniform(0.02, 0.1),
-                   turn_step=np.deg2rad(rng.uniform(70, 95)))
+                   turn_step=np.deg2rad(rng.uniform(90, 125)))
 
 
 @dataclass
@@ -82,47 +82,73 @@ class Gait:
         return len(self.ankles)
 
 
+def turn_steps(cur: Feet, heading: float, target: float, style: Style, end: Feet | None = None) -> list:
+    """Footsteps that turn in place from ``heading`` to ``target`` in pairs (the foot on the
+    inside of the turn first), each foot turning at most ``style.turn_step`` per swing. With
+    ``end`` (exact final spots) the centre drifts there pair by pair, and the last pair lands
+    on it: a pivot towards a seat, not a turn followed by shuffling steps. Updates ``cur``."""
+    steps = []
+    delta = float(wrap(target - heading))
+    c0 = cur.center()
+    c1 = c0 if end is None else end.center()
+    pairs = int(np.ceil(abs(delta) / style.turn_step - 1e-9))
+    if end is not None:
+        pairs = max(pairs, 1)
+    first = 0 if delta > 0 else 1                           # turning left: the left foot leads
+    for p in range(1, pairs + 1):
+        h = heading + delta * p / pairs
+        spot = Feet.standing(c0 + (c1 - c0) * p / pairs, h, style.stance_width)
+        if p == pairs and end is not None:
+            spot = end
+        for f in (first, 1 - first):
+            steps.append((f, spot.xy[f].copy(), float(spot.yaw[f])))
+            cur.xy[f], cur.yaw[f] = spot.xy[f].copy(), float(spot.yaw[f])
+    return steps
+
+
 def plan_walk(feet: Feet, path: np.ndarray, style: Style, final_yaw: float | None = None,
               final_feet: Feet | None = None):
     """Footsteps ``[(foot, xy, yaw)]`` that walk along ``path`` (P, 2) then turn to ``final_yaw``.
 
-    ``final_feet`` (optional) are exact spots to finish on (e.g. in front of a seat).
+    A walker facing more than 45 degrees away from the path first turns on the spot.
+    ``final_feet`` (optional) are exact spots to finish on (e.g. in front of a seat): the walk
+    ends in a pivot onto them (``turn_steps``).
     """
     steps = []
     cur = feet.copy()
     path = np.asarray(path, float)
     length = float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()) if len(path) > 1 else 0.0
-    heading = float(np.mean(cur.yaw)) if length < 1e-6 else None
+    heading = float(np.arctan2(np.sin(cur.yaw).sum(), np.cos(cur.yaw).sum()))
+    target = final_feet.yaw.mean() if final_feet is not None else final_yaw
     if length > 0.05:
         n = max(1, int(np.ceil(length / style.step_length)))
         pts = resample_path(path, 8 * n + 1)
         tang = np.gradient(pts, axis=0)
         yaws = np.arctan2(tang[:, 1], tang[:, 0])
+        if abs(wrap(yaws[0] - heading)) > np.pi / 4:
+            steps += turn_steps(cur, heading, float(yaws[0]), style)
         # the foot that is behind goes first
         fwd = np.array([np.cos(yaws[0]), np.sin(yaws[0])])
         foot = int(np.argmin(cur.xy @ fwd))
-        # n strides along the path, then a closing step that brings the trailing foot alongside
-        for i in [8 * k for k in range(1, n + 1)] + [8 * n]:
+        # n strides along the path, then (unless a turn onto exact spots follows, whose first step
+        # does it) a closing step that brings the trailing foot alongside
+        ends = [8 * k for k in range(1, n + 1)] + ([] if final_feet is not None else [8 * n])
+        # walking in onto exact spots, the body turns towards the final heading over the last two
+        # strides (0.3 and 0.6 of the way), so the pivot that ends the walk is short
+        lead = np.zeros(len(ends))
+        if final_feet is not None and target is not None:
+            lead[-2:] = [0.3, 0.6][-min(2, len(ends)):]
+        for k, i in enumerate(ends):
+            y = float(yaws[i] + lead[k] * wrap(target - yaws[i])) if lead[k] else float(yaws[i])
             side = 1.0 if foot == 0 else -1.0
-            left = np.array([-np.sin(yaws[i]), np.cos(yaws[i])])
+            left = np.array([-np.sin(y), np.cos(y)])
             xy = pts[i] + side * left * style.stance_width / 2
-            steps.append((foot, xy, yaws[i]))
-            cur.xy[foot], cur.yaw[foot] = xy, yaws[i]
+            steps.append((foot, xy, y))
+            cur.xy[foot], cur.yaw[foot] = xy, y
             foot = 1 - foot
-        heading = float(yaws[-1])
-    target = final_feet.yaw.mean() if final_feet is not None else final_yaw
+        heading = float(steps[-1][2])
     if target is not None:
-        center = cur.center()
-        delta = float(wrap(target - heading))
-        pairs = int(np.ceil(abs(delta) / style.turn_step - 1e-9))
-        for p in range(1, pairs + 1):
-            h = heading + delta * p / pairs
-            c = cur.center() if center is None else center
-            spot = Feet.standing(c, h, style.stance_width)
-            first = 0 if delta > 0 else 1  # turning left: left foot leads
-            for f in (first, 1 - first):
-                steps.append((f, spot.xy[f], h))
-                cur.xy[f], cur.yaw[f] = spot.xy[f], h
+        steps += turn_steps(cur, heading, float(target), style, end=final_feet)
     if final_feet is not None:
         # end exactly on the requested spots (one small adjusting step per foot if needed)
         for f in (0, 1):
@@ -148,7 +174,8 @@ def execute_steps(feet: Feet, steps, style: Style) -> Gait:
     for f, xy, y in steps:
         a0, y0 = cur.xy[f].copy(), cur.yaw[f]
         dist = np.linalg.norm(xy - a0)
-        n = swing_n if dist > 0.15 else max(3, int(round(swing_n * 0.7)))  # short steps are quicker
+        pivot = abs(wrap(y - y0)) > 0.5
+        n = swing_n if dist > 0.25 and not pivot else max(3, int(round(swing_n * 0.7)))  # short steps and pivots are quicker
         u = (np.arange(1, n + 1)) / n
         s = minjerk(u)[:, None]
         seg = slice(t, t + n)

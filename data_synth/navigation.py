@@ -131,11 +131,61 @@ class OccupancyGrid:
         return self._string_pull(pts) if smooth else pts
 
     def line_free(self, a, b) -> bool:
-        n = max(2, int(np.linalg.norm(np.subtract(b, a)) / (self.res * 0.5)) + 1)
-        for t in np.linspace(0, 1, n):
-            if self.blocked[self.cell(np.add(a, t * np.subtract(b, a)))]:
-                return False
-        return True
+        """Does the segment ``a -> b`` (xy metres) pass through free cells only (sampled every half cell)?"""
+        a, b = np.asarray(a, float), np.asarray(b, float)
+        n = max(2, int(np.linalg.norm(b - a) / (self.res * 0.5)) + 1)
+        p = a + np.linspace(0, 1, n)[:, None] * (b - a)                     # (n, 2)
+        i = np.clip((p[:, 0] / self.res).astype(int), 0, self.nx - 1)
+        j = np.clip((p[:, 1] / self.res).astype(int), 0, self.ny - 1)
+        return not bool(self.blocked[i, j].any())
+
+    # --- every route from one start at once (Dijkstra in scipy) -------------------------------------
+    def _graph(self):
+        """The free cells as a sparse graph, 8-connected without corner cutting (as A* moves)."""
+        if getattr(self, "_csr", None) is None:
+            from scipy.sparse import coo_matrix
+
+            free = ~self.blocked
+            ids = np.arange(self.nx * self.ny).reshape(self.nx, self.ny)
+            rows, cols, w = [], [], []
+            for di, dj, cost in self._NEIGH:
+                a = (slice(max(0, -di), self.nx - max(0, di)), slice(max(0, -dj), self.ny - max(0, dj)))
+                b = (slice(max(0, di), self.nx + min(0, di)), slice(max(0, dj), self.ny + min(0, dj)))
+                ok = free[a] & free[b]
+                if di and dj:                                   # no corner cutting
+                    ok &= free[(b[0], a[1])] & free[(a[0], b[1])]
+                rows.append(ids[a][ok]), cols.append(ids[b][ok]), w.append(np.full(int(ok.sum()), cost))
+            n = self.nx * self.ny
+            self._csr = coo_matrix((np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n)).tocsr()
+        return self._csr
+
+    def routes_from(self, start):
+        """Shortest route lengths (m) from ``start`` to every cell ``(nx, ny)`` (inf where unreachable),
+        and a function ``route_to(goal)`` giving the string-pulled ``(P, 2)`` route to a reachable goal.
+        One Dijkstra instead of one A* per candidate goal."""
+        from scipy.sparse.csgraph import dijkstra
+
+        start = np.asarray(start, float)
+        if not self.is_free(start):
+            raise PathError(f"path start {self.explain(start)}")
+        s = self.cell(start)
+        dist, pred = dijkstra(self._graph(), indices=s[0] * self.ny + s[1], return_predecessors=True)
+
+        def route_to(goal):
+            goal = np.asarray(goal, float)
+            g = self.cell(goal)
+            k = g[0] * self.ny + g[1]
+            if not np.isfinite(dist[k]):
+                raise PathError(f"no walkable route from {tuple(np.round(start, 2))} to {tuple(np.round(goal, 2))} "
+                                f"in scene {self.scene.id} with clearance {self.clearance} m")
+            cells = [k]
+            while cells[-1] >= 0 and cells[-1] != s[0] * self.ny + s[1]:
+                cells.append(pred[cells[-1]])
+            pts = np.array([self.center(divmod(int(c), self.ny)) for c in cells[::-1]])
+            pts[0], pts[-1] = start, goal
+            return self._string_pull(pts)
+
+        return dist.reshape(self.nx, self.ny) * self.res, route_to
 
     def _string_pull(self, pts):
         out, i = [pts[0]], 0

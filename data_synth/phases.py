@@ -90,25 +90,40 @@ def _slerp(R0, R1, w):
 # seated and lying poses
 
 
-def seated(scene: Scene, obj, along: float, rng, lean=None) -> tuple[PoseTargets, bool]:
-    """Single-frame seated targets on ``obj`` at offset ``along`` (m) across the seat width."""
+def seated(scene: Scene, obj, along: float, rng, lean=None, vary: bool = True) -> tuple[PoseTargets, bool]:
+    """Single-frame seated targets on ``obj`` at offset ``along`` (m) across the seat width.
+
+    ``vary``: draw the sitter's way of sitting (how deep on the seat, a turn of up to 10 degrees
+    on it, each knee's splay, each foot's turn): the feet before sitting land where these put them,
+    so foot placement differs clip to clip. A draw that would put a foot into the item (a bed's
+    or couch's base reaches the floor) is drawn again smaller, and at last not varied."""
+    lean = rng.uniform(-0.02, 0.12) if lean is None else lean
+    for scale in ((1.0, 0.5, 0.0) if vary else (0.0,)):
+        depth, turn = rng.uniform(-0.02, 0.05) * scale, rng.uniform(-0.17, 0.17) * scale
+        splay = rng.uniform(0.0, 0.14, 2) * scale if scale else np.full(2, rng.uniform(0.0, 0.06))
+        toe = rng.uniform(-0.3, 0.3, 2) * scale
+        t, on_floor = _seated(scene, obj, along, lean, depth, turn, splay, toe)
+        if scale == 0.0 or min_sdf(scene, t, [obj.id]) > 0.0:
+            return t, on_floor
+
+
+def _seated(scene, obj, along, lean, depth, turn, splay, toe):
     c, fwd, side, surf = obj.surface_world("seat")
     front = surf.cx + surf.depth / 2
     back = surf.cx - surf.depth / 2
     x_local = max(back + 0.17, front + 0.11 - THIGH)
+    x_local = min(x_local + depth, front - 0.12) if depth else x_local
     p = obj.to_world(np.array([x_local, surf.cy + along, 0.0]))
-    yaw = obj.yaw
-    lean = rng.uniform(-0.02, 0.12) if lean is None else lean
+    yaw = obj.yaw + turn
     root_rot = rz(yaw) @ ry(lean)
     z = surf.top + 0.2
-    splay = rng.uniform(0.0, 0.06)
     for it in range(4):
         pos = np.array([p[0], p[1], z])
         ankles, poles = [], []
         feet_on_floor = True
-        for s, sign in (("left", 1), ("right", -1)):
+        for k, (s, sign) in enumerate((("left", 1), ("right", -1))):
             hip = pos + root_rot @ _OFF[JI[f"{s}_hip"]]
-            kd = rz(yaw + sign * splay) @ np.array([1.0, 0, 0])
+            kd = rz(yaw + sign * splay[k]) @ np.array([1.0, 0, 0])
             knee = hip + THIGH * kd
             h = knee[2] - ANKLE_HEIGHT
             if h < SHIN:
@@ -120,7 +135,7 @@ def seated(scene: Scene, obj, along: float, rng, lean=None) -> tuple[PoseTargets
             poles.append(kd)
         t = PoseTargets(
             root_pos=pos[None], root_rot=root_rot[None], ankles=np.array(ankles)[None],
-            foot_rot=rz(np.array([yaw, yaw]))[None], knee_pole=np.array(poles)[None],
+            foot_rot=rz(yaw + np.array([splay[0], -splay[1]]) + toe)[None], knee_pole=np.array(poles)[None],
             spine=np.array([[0.05, 0.0, 0.0]]), arm_swing=np.array([[0.55, 0.55]]),
             arm_down=np.array([[1.2, 1.2]]), elbow=np.array([[1.0, 1.0]]), head_pitch=np.array([0.0]),
         )
@@ -131,10 +146,13 @@ def seated(scene: Scene, obj, along: float, rng, lean=None) -> tuple[PoseTargets
     return t, feet_on_floor
 
 
-def lying(scene: Scene, obj, along: float, head: int, rng) -> PoseTargets:
+def lying(scene: Scene, obj, along: float, head: int, rng, depth: float = 0.0, turn: float = 0.0) -> PoseTargets:
+    """Single-frame targets lying on the back on ``obj``'s bed surface, the pelvis ``along`` (m)
+    from its centre towards +y of the item and ``depth`` (m) towards its front, the body turned
+    ``turn`` (rad) about the vertical from the bed's long axis, the head towards ``head`` (+1: +y)."""
     c, fwd, side, surf = obj.surface_world("bed")
-    p = obj.to_world(np.array([surf.cx, surf.cy + along, 0.0]))
-    a = head * side                                     # unit 2D, towards the head end
+    p = obj.to_world(np.array([surf.cx + depth, surf.cy + along, 0.0]))
+    a = rz(turn)[:2, :2] @ (head * side)                # unit 2D, towards the head end
     R = np.zeros((3, 3))
     R[:, 0] = (0, 0, 1)                                 # body forward -> up (lying on the back)
     R[:, 2] = (a[0], a[1], 0)                           # body up -> towards the head end

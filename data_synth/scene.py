@@ -31,12 +31,14 @@ class RoomTooSmallError(ValueError):
 class SceneConfig:
     """How rooms are drawn. ``furniture`` maps label -> (min count, max count)."""
 
-    size_min: tuple = (4.5, 4.0)
-    size_max: tuple = (7.0, 6.0)
+    size_min: tuple = (4.0, 3.6)
+    size_max: tuple = (6.5, 5.5)
     wall_height: float = 2.6
+    # cluttered on purpose: free-standing chairs and tables leave gaps that paths pass through, so a
+    # motion that ignores the room bumps into things (the non-collision metric can tell)
     furniture: dict = field(
-        default_factory=lambda: {"bed": (0, 1), "couch": (0, 1), "chair": (1, 3),
-                                 "table": (0, 1), "desk": (0, 1), "cabinet": (0, 2)}
+        default_factory=lambda: {"bed": (0, 1), "couch": (0, 1), "chair": (2, 4),
+                                 "table": (0, 2), "desk": (0, 1), "cabinet": (0, 2)}
     )
     require: tuple = ("chair", ("bed", "couch"))  # labels (or alternatives) every room must have
     max_tries: int = 40
@@ -159,6 +161,16 @@ class Scene:
         if not keep.any():
             return torch.zeros(pts.shape[:-1], dtype=torch.bool)
         return (box_sdf(pts, c[keep], h[keep], y[keep]) < 0).any(dim=-1)
+
+    def solid(self, points) -> torch.Tensor:
+        """``(...)`` bool: is each point ``(..., 3)`` inside furniture or beyond a wall (outside the
+        room's rectangle)? What a body must not enter: the non-collision metric counts both, since
+        a motion that leaves the room walks through a wall. The floor is not counted (feet rest on it)."""
+        pts = torch.as_tensor(points, dtype=torch.float32)
+        if pts.shape[-1:] != (3,):
+            raise ValueError(f"points must end in 3 coordinates, got shape {tuple(pts.shape)}")
+        beyond = (pts[..., 0] < 0) | (pts[..., 0] > self.size[0]) | (pts[..., 1] < 0) | (pts[..., 1] > self.size[1])
+        return beyond | self.inside(pts)
 
     def object(self, obj_id: int) -> SceneObject:
         for o in self.objects:

@@ -1,11 +1,19 @@
 """Ground-truth statistics of a built dataset (the oracle values later models are compared to).
 
 - ``gt_noncollision``: mean over all frames of the fraction of body-surface
-  points outside the furniture (signed distance > 0), as in [62] of the paper;
+  points outside the furniture (signed distance > 0) and inside the walls, as in [62] of the paper;
 - ``gt_contact_002``: fraction of sit / lie clips whose final frame has a
   body-to-target-object distance below 0.02 m (HUMANISE's threshold);
 - ``foot_skate``: mean horizontal speed (m/s) of a foot joint (ankle and toe)
-  over consecutive frames in which it is labelled in ground contact.
+  over consecutive frames in which it is labelled in ground contact;
+- ``start_to_end_m``: per action, the 10th / 50th / 90th percentile of the horizontal
+  distance from a clip's first to its last pelvis position;
+- ``end_offset_std_m``: per action, the standard deviation ``[x, y]`` of the last pelvis
+  position in the clip frame (first pelvis at the origin, facing +x).
+
+The last two are the spread the models learn from: if every sit clip ended 0.57 m ahead of
+its start, a target pose would say nothing that the action does not, and a model would learn
+to ignore it (issue 15).
 """
 from __future__ import annotations
 
@@ -43,6 +51,22 @@ def foot_skate(joints: torch.Tensor, foot_contact: torch.Tensor, fps: int = FPS)
     return (total / count if count else 0.0), count
 
 
+def end_spread(splits) -> dict:
+    """``start_to_end_m`` and ``end_offset_std_m`` per action over the clips of ``splits``
+    (a list of split dicts with ``root (N, T, 3)`` in the clip frame and ``action (N,)``)."""
+    end = torch.cat([d["root"][:, -1, :2] - d["root"][:, 0, :2] for d in splits]).double()     # (N, 2)
+    act = torch.cat([d["action"] for d in splits])
+    dist, std = {}, {}
+    for a, name in enumerate(ACTIONS):
+        e = end[act == a]
+        if len(e) < 2:
+            continue
+        q = torch.quantile(e.norm(dim=-1), torch.tensor([0.1, 0.5, 0.9], dtype=torch.float64))
+        dist[name] = dict(p10=round(float(q[0]), 3), p50=round(float(q[1]), 3), p90=round(float(q[2]), 3))
+        std[name] = [round(float(v), 3) for v in e.std(0)]
+    return dict(start_to_end_m=dist, end_offset_std_m=std)
+
+
 def dataset_stats(ds: SyntheticDataset, progress: bool = False) -> dict:
     from tqdm.auto import tqdm
 
@@ -56,6 +80,7 @@ def dataset_stats(ds: SyntheticDataset, progress: bool = False) -> dict:
         for a, n in zip(*np.unique(d["action"].numpy(), return_counts=True)):
             counts[ACTIONS[a]] += int(n)
     out["clips_per_action"] = counts
+    out.update(end_spread(list(ds.splits.values())))
     free_frac, n_frames, contact_ok, n_inter = 0.0, 0, 0, 0
     skate_sum, skate_n = 0.0, 0
     inter = {ACTIONS.index("sit"), ACTIONS.index("lie")}
@@ -65,7 +90,7 @@ def dataset_stats(ds: SyntheticDataset, progress: bool = False) -> dict:
             scene = ds.scene(int(d["scene_id"][i]))
             pts = body_surface_from_motion(d["root"][i], d["rot6d"][i])         # (T, P, 3) clip frame
             pts_w = clip_to_world(pts, d["frame"][i].tolist())
-            inside = scene.inside(pts_w)                                         # (T, P)
+            inside = scene.solid(pts_w)                                          # (T, P) furniture or walls
             free_frac += float((~inside).float().mean(dim=1).sum())
             n_frames += inside.shape[0]
             if int(d["action"][i]) in inter:

@@ -40,7 +40,7 @@ def bench_gpt(args) -> dict:
 
     from data_synth.dataset import load
 
-    from .evaluate import evaluate_gpt
+    from .evaluate import condition_following, evaluate_gpt
     from .gpt import GPTConfig
     from .train_gpt import GPTTrainConfig, encode_split, pretrained_gpt
     from .train_vq import pretrained_vq
@@ -56,8 +56,8 @@ def bench_gpt(args) -> dict:
                                    progress=not args.json, retrain=True, desc=name)
         seconds += info["train_seconds"]
         t0 = time.perf_counter()
-        res[name] = dict(evaluate_gpt(gpt, vq, ds, idx=test_idx, seed=args.seed), train_seconds=info["train_seconds"],
-                         eval_seconds=time.perf_counter() - t0)
+        res[name] = dict(evaluate_gpt(gpt, vq, ds, idx=test_idx, seed=args.seed), **condition_following(gpt, vq, ds, seed=args.seed),
+                         train_seconds=info["train_seconds"], eval_seconds=time.perf_counter() - t0)
     loco, inter = res["locomotion"], res["interaction"]
     r = lambda v: round(v, 4) if isinstance(v, float) else v
     return dict(train_seconds=round(seconds, 2),
@@ -68,6 +68,8 @@ def bench_gpt(args) -> dict:
                 noncollision=r((loco["noncollision"] + inter["noncollision"]) / 2),
                 contact_002=r(inter["contact_002"]),
                 apd=r(inter["apd"]),
+                target_follow_slope=r(inter["target_follow_slope"]), target_follow_lateral_cm=r(inter["target_follow_lateral_cm"]),
+                goal_follow_slope=r(loco["goal_follow_slope"]), goal_follow_lateral_cm=r(loco["goal_follow_lateral_cm"]),
                 locomotion={k: r(v) for k, v in loco.items()}, interaction={k: r(v) for k, v in inter.items()},
                 steps=train.steps, test_clips=len(test_idx), vq_checkpoint=vinfo["path"])
 
@@ -91,7 +93,7 @@ def bench_sample(args) -> dict:
     mask[:, -1] = True
     cond = Conditions(points=torch.randn(1, 512, 3), point_labels=torch.randint(0, 8, (1, 512)),
                       action=torch.tensor([1]), target=torch.randn(1, T, TARGET_DIM) * mask[..., None],
-                      target_mask=mask, target_codes=torch.randint(0, cfg.codes, (1, T, cfg.groups)) * mask[..., None])
+                      target_mask=mask, target_codes=torch.where(mask[..., None], torch.randint(0, cfg.codes, (1, T, cfg.groups)), -1))
     first = torch.randint(0, cfg.codes, (1, 1, cfg.groups))
 
     def run(cache):
@@ -122,12 +124,12 @@ def bench_long(args) -> dict:
     from data_synth.dataset import load, load_or_build
 
     from .demo import demo_models, motion_report, pick_scene, start_motion
-    from .long_term import CommandError, generate_long_term, handover_offsets, parse_commands
+    from .long_term import CommandError, LongTermConfig, generate_long_term, parse_commands
 
     ds = load(args.data) if args.data else load_or_build("tiny", progress=not args.json)
     vq, gpts, targets = demo_models(ds, progress=not args.json)
-    handover = handover_offsets(ds)
-    runs, errs, seconds = [], {}, []
+    config = LongTermConfig(candidates=args.candidates)
+    runs, errs, seconds, samples, n_segments = [], {}, [], 0, 0
     for i in range(args.lists):
         commands, seed = LONG_COMMANDS[i % len(LONG_COMMANDS)], args.seed + i
         cmds = parse_commands(commands)
@@ -138,8 +140,7 @@ def bench_long(args) -> dict:
         torch.manual_seed(seed)
         t0 = time.perf_counter()
         motion = generate_long_term(scene, cmds, vq, gpts["locomotion"], gpts["interaction"], targets,
-                                    start=start_motion(scene, seed), seed=seed, candidates=args.candidates,
-                                    handover=handover)
+                                    start=start_motion(scene, seed), config=config, seed=seed)
         seconds.append(time.perf_counter() - t0)
         rep = motion_report(ds, scene, motion)
         for s in rep["segments"]:
@@ -147,6 +148,8 @@ def bench_long(args) -> dict:
                 errs.setdefault("path_walk", []).append(s["path_err_cm"])
             if "target_err_cm" in s:
                 errs.setdefault(f"target_{s['action']}", []).append(s["target_err_cm"])
+        samples += sum(s["samples"] for s in rep["segments"])
+        n_segments += len(rep["segments"])
         runs.append(dict(commands=commands, seed=seed, scene_id=scene.id, seam_jump_ratio=rep["seam_jump_ratio"],
                          contact=rep["contact"], noncollision=rep["noncollision"], segments=len(rep["segments"])))
     if not runs:
@@ -158,7 +161,7 @@ def bench_long(args) -> dict:
     all_t = [x for k, v in errs.items() if k.startswith("target_") for x in v]
     inside = [x <= bound.get(k, 8.0) for k, v in errs.items() for x in v]
     contacts = [r["contact"] for r in runs if r["contact"] is not None]
-    return dict(lists=len(runs), candidates=args.candidates,
+    return dict(lists=len(runs), candidates=args.candidates, samples_per_segment_mean=round(samples / max(n_segments, 1), 2),
                 path_err_cm_mean=summary.get("path_walk", {}).get("mean"), path_err_cm_max=summary.get("path_walk", {}).get("max"),
                 target_err_cm_mean=round(statistics.mean(all_t), 2), target_err_cm_max=round(max(all_t), 2),
                 seam_jump_ratio_max=max(r["seam_jump_ratio"] for r in runs),
@@ -191,7 +194,7 @@ def main(argv=None) -> int:
     lp = sub.add_parser("long", help="long-term chains in test rooms: per-segment path and target errors")
     lp.add_argument("--data", default=None, help="dataset directory (default: the tiny preset, built if missing)")
     lp.add_argument("--lists", type=int, default=6, help="command lists to run (cycling through a fixed set)")
-    lp.add_argument("--candidates", type=int, default=8, help="samples per clip, the best one is kept")
+    lp.add_argument("--candidates", type=int, default=4, help="samples per clip, the best one is kept (LongTermConfig)")
     lp.add_argument("--seed", type=int, default=0)
     lp.add_argument("--json", action="store_true")
     a = p.parse_args(argv)

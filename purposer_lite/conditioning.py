@@ -7,12 +7,16 @@
 - ``action (B,)``: an action label, ``c_a`` = an embedding;
 - ``path (B, T', 2)``: the 2D root path, one point per latent step, ``c_p = (W_p (x_t, y_t))_t`` (Eq. 6);
 - ``target (B, T', J*3)`` + ``target_mask (B, T')``: target poses (joint positions) at
-  chosen latent steps, ``c_f = (W_f p_t)_{t in T}`` (Eq. 7); we use the last step;
+  chosen latent steps, ``c_f = (W_f p_t)_{t in T}`` (Eq. 7). At generation T is the last step;
+  in training, a random subset of steps, each carrying the pose of its own step
+  (``random_target_steps``), so that the model learns to put the body where a target says;
 - ``goal (B, 2)``: a target root position XY (Table 1's "XY" instead of a full pose);
 - ``target_codes (B, T', G)``: the same target pose as the stage-1 auto-encoder's indices
-  (the pose held still, encoded; ``pose_codes``), at the steps of ``target_mask``. Our
-  addition, used when ``GPTConfig.target_code`` is on: the GPT reads the target in its own
-  token space, where copying it at the last step is easy (see ``gpt.py``).
+  (the pose held still, encoded; ``pose_codes``) at steps of ``target_mask`` whose target is a
+  held final pose, ``-1`` at every other step. Our addition, used when ``GPTConfig.target_code``
+  is on: the GPT reads the target in its own token space, where copying it at the last step is
+  easy (see ``gpt.py``). Intermediate targets in training (a moving body) carry no indices: a
+  held pose's indices are not what a moving body's step gets.
 
 How each signal enters the GPT (prompt token, feature added to every token, or the
 future stream) is chosen by ``GPTConfig`` (``gpt.py``).
@@ -98,8 +102,8 @@ class Conditions:
             tc = self.target_codes
             if tc.dim() != 3 or tuple(tc.shape[:2]) != (B, steps):
                 raise ValueError(f"target_codes must have shape ({B}, {steps}, G), got {tuple(tc.shape)}")
-            if tc.is_floating_point() or (tc.numel() and tc.min() < 0):
-                raise ValueError("target_codes must be non-negative integer indices (conditioning.pose_codes)")
+            if tc.is_floating_point() or (tc.numel() and tc.min() < -1):
+                raise ValueError("target_codes must be integer indices (conditioning.pose_codes), -1 where absent")
             if self.target_mask is None:
                 raise ValueError("target_codes need a target_mask saying which steps carry them")
 
@@ -130,7 +134,8 @@ def with_target_codes(cond: Conditions, vq, root: torch.Tensor, rot6d: torch.Ten
     if cond.target_mask is None:
         raise ValueError("with_target_codes needs a target_mask (the steps that carry the target)")
     codes = pose_codes(vq, root, rot6d)                                  # (B, G)
-    return replace(cond, target_codes=codes[:, None] * cond.target_mask.cpu()[..., None])   # (B, T', G)
+    mask = cond.target_mask.cpu()[..., None]
+    return replace(cond, target_codes=torch.where(mask, codes[:, None], -1))   # (B, T', G), -1: no target
 
 
 def conditions_from_split(split: dict, steps: int, idx=None, factor: int = 2, vq=None) -> Conditions:
@@ -156,6 +161,47 @@ def conditions_from_split(split: dict, steps: int, idx=None, factor: int = 2, vq
     if vq is not None:
         cond = with_target_codes(cond, vq, root[:, -1], split["rot6d"][sel][:, -1])
     return cond
+
+
+class TargetSteps:
+    """Eq. 7's set T at training time: a random subset of the latent steps, each carrying the
+    pose (joint positions) of its own step, drawn afresh for every batch.
+
+    A clip keeps the generation-time pattern, T = {last step}, with probability ``p_only_last``;
+    otherwise every step after the first (the observed one) joins T with probability ``p_step``,
+    and the last step with ``p_last``. Targets only at the last step would teach the model one fact
+    per clip; waypoints teach it, at many steps, that the body goes where the target is; and half
+    the clips keep the pattern it is sampled with (a target 31 steps away, none in between: with
+    waypoints in every clip, the interaction model's samples ended 26 cm from their target).
+    The last step's indices (``target_codes``) stay where the last step is in T; intermediate
+    steps carry none (-1).
+
+    ``split``: a dataset split (``joints (N, T, J, 3)``); ``codes (N, G)``: the final poses as
+    indices, or None."""
+
+    def __init__(self, split: dict, steps: int, factor: int = 2, codes: torch.Tensor | None = None,
+                 p_step: float = 0.1, p_last: float = 0.9, p_only_last: float = 0.5):
+        joints = split["joints"]
+        if joints.shape[1] != steps * factor:
+            raise ValueError(f"{joints.shape[1]} frames do not make {steps} latent steps of {factor} frames")
+        self.step_joints = joints[:, factor - 1::factor].flatten(-2)          # (N, T', J*3): each step's last frame
+        self.codes, self.p_step, self.p_last, self.p_only_last = codes, p_step, p_last, p_only_last
+
+    def apply(self, cond: Conditions, rows: torch.Tensor, generator: torch.Generator) -> Conditions:
+        """``cond`` (the conditions of clips ``rows``) with T drawn at random."""
+        B, Tp = len(rows), self.step_joints.shape[1]
+        u = torch.rand(B, Tp, generator=generator)
+        only_last = torch.rand(B, generator=generator) < self.p_only_last
+        mask = torch.zeros(B, Tp, dtype=torch.bool)
+        mask[:, 1:-1] = (u[:, 1:-1] < self.p_step) & ~only_last[:, None]
+        mask[:, -1] = (u[:, -1] < self.p_last) | only_last
+        target = self.step_joints[rows] * mask[..., None]
+        out = replace(cond, target=target.to(cond.target), target_mask=mask.to(cond.target_mask.device))
+        if self.codes is not None:
+            last = torch.full((B, Tp, self.codes.shape[-1]), -1, dtype=torch.long)
+            last[:, -1] = torch.where(mask[:, -1:], self.codes[rows], -1)
+            out = replace(out, target_codes=last.to(cond.target_mask.device))
+        return out
 
 
 class PointNet(nn.Module):

@@ -23,7 +23,7 @@ from . import metrics
 from .export import export_gif, export_html
 from .features import motion_joints
 from .gpt import GPTConfig
-from .long_term import CommandError, check_names, generate_long_term, handover_offsets, parse_commands, resolve
+from .long_term import CommandError, check_names, generate_long_term, parse_commands, resolve
 from .targets import pretrained_targets
 from .train_gpt import GPTTrainConfig, pretrained_gpt
 from .train_vq import pretrained_vq
@@ -85,6 +85,7 @@ def motion_report(ds, scene, motion) -> dict:
             if s.action in ("sit", "lie"):
                 d = float(metrics.min_distance(scene, pts[s.end - 1:s.end], [s.object_id])[0])
                 rec.update(final_distance_m=round(d, 4), contact_002=d < 0.02)
+        rec["samples"] = s.samples
         segs.append(rec)
     inter = [s for s in segs if "contact_002" in s]
     return dict(frames=len(motion.root), seconds_of_motion=round(len(motion.root) / 30, 2),
@@ -94,6 +95,7 @@ def motion_report(ds, scene, motion) -> dict:
                 seam_jump_ratio=round(max(seam) / p99, 3) if seam else 0.0,
                 noncollision=round(float(metrics.noncollision(scene, pts).mean()), 4),
                 contact=round(sum(s["contact_002"] for s in inter) / len(inter), 3) if inter else None,
+                samples_per_segment_mean=round(sum(s["samples"] for s in segs) / max(len(segs), 1), 2),
                 segments=segs)
 
 
@@ -111,7 +113,7 @@ def run_demo(out, commands=DEFAULT_COMMANDS, seed: int = 0, scene_id=None, progr
     log(f"[3/5] generating {cmds} in test room {scene.id} ({scene.describe_objects()})")
     torch.manual_seed(seed)
     motion = generate_long_term(scene, cmds, vq, gpts["locomotion"], gpts["interaction"], targets,
-                                start=start_motion(scene, seed), seed=seed, handover=handover_offsets(ds))
+                                start=start_motion(scene, seed), seed=seed)
     log("[4/5] metrics")
     res = dict(commands=commands, seed=seed, scene_id=scene.id, **motion_report(ds, scene, motion))
     log("[5/5] writing motion.html, motion.gif, metrics.json")

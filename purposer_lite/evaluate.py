@@ -6,6 +6,8 @@ pose prior), and APD on joints and markers from K=20 samples of ``apd_cases`` cl
 """
 from __future__ import annotations
 
+from dataclasses import replace
+
 import torch
 
 from data_synth.actions import ACTIONS
@@ -158,6 +160,66 @@ def evaluate_gpt(gpt: PurposerGPT, vq: MotionVQ, ds, split: str = "test", first_
         out["_samples"] = dict(root=root, rot6d=rot6d, clips=clips, apd_root=r, apd_rot6d=q, apd_clips=clips[cases],
                                recon_rot6d=recon)
     return out
+
+
+@torch.no_grad()
+def condition_following(gpt: PurposerGPT, vq: MotionVQ, ds, split: str = "test", shift: float = 0.15, k: int = 4,
+                        seed: int = 0, max_clips: int | None = None, first_pose: bool = True) -> dict:
+    """Does the model go where it is told? Move the condition and measure how the motion moves.
+
+    For an interaction model (a target pose): on the split's sit / lie clips, the target pose
+    is moved by ``+shift`` and ``-shift`` (m) along x, then along y of the clip frame. For a
+    locomotion model (a goal and a path): on the walk clips, the goal and the path's end are
+    moved (the path by a ramp, 0 at its first step to the full shift at its last). Each moved
+    condition gets ``k`` samples with the same seeds for ``+`` and ``-``, and the response is
+    ``r = (mean final root xy at +shift - at -shift) / (2 shift)`` per clip and axis.
+
+    Returns ``slope``: the mean of ``r`` along the shift (1: the motion ends where it is told,
+    0: the condition is ignored), ``lateral_cm``: the mean size of ``r`` across the shift, times
+    ``shift``, in cm (motion sideways of the request), and ``clips``. Keys are prefixed
+    ``target_follow_`` for a target-pose model and ``goal_follow_`` for a goal model."""
+    if gpt.cfg.target == "none":
+        raise ValueError("condition_following needs a model conditioned on a target pose or a goal")
+    if not shift > 0 or k < 1:
+        raise ValueError(f"shift must be > 0 and k >= 1, got shift={shift}, k={k}")
+    pose = gpt.cfg.target == "pose"
+    data = ds.splits[split]
+    want = torch.tensor(INTERACTIONS) if pose else torch.tensor([ACTIONS.index("walk")])
+    clips = torch.isin(data["action"], want).nonzero().flatten()
+    if max_clips is not None and max_clips < len(clips):
+        clips = clips[torch.linspace(0, len(clips) - 1, max_clips).round().long().unique()]
+    if len(clips) == 0:
+        raise ValueError(f"the {split} split has no clips to move the condition of")
+    sub = {key: v[clips] for key, v in data.items()}
+    idx = encode_split(vq, sub)
+    steps = idx.shape[1]
+    cond = conditions_from_split(sub, steps, vq=vq if gpt.cfg.target_code else None)
+    ramp = torch.arange(steps, dtype=torch.float32) / max(steps - 1, 1)          # (T',)
+    along, across = [], []
+    for axis in (0, 1):
+        d = torch.zeros(2)
+        d[axis] = shift
+        ends = []
+        for sign in (1.0, -1.0):
+            c = replace(cond)
+            if pose:
+                t = cond.target.view(len(clips), steps, -1, 3).clone()
+                t[..., :2] += sign * d * cond.target_mask[..., None, None]
+                c.target = t.flatten(-2)                  # the indices of a held pose do not depend on where it is
+            else:
+                c.goal = cond.goal + sign * d
+                c.path = cond.path + sign * d * ramp[None, :, None]
+            smp = torch.cat([sample(gpt, c.index(slice(s, s + 256)), k=k, seed=seed + s,
+                                    observed=idx[s:s + 256, :1] if first_pose else None).cpu()
+                             for s in range(0, len(clips), 256)])
+            root, _ = decode(vq, smp)
+            ends.append(root[:, -1, :2].view(len(clips), k, 2).mean(1))              # (B, 2)
+        r = (ends[0] - ends[1]) / (2 * shift)                                          # (B, 2)
+        along.append(r[:, axis])
+        across.append(r[:, 1 - axis].abs() * shift * 100)
+    key = "target_follow_" if pose else "goal_follow_"
+    return {key + "slope": float(torch.cat(along).mean()), key + "lateral_cm": float(torch.cat(across).mean()),
+            key + "clips": len(clips), key + "shift_m": shift, key + "samples_per_clip": k}
 
 
 class _SplitView:

@@ -11,8 +11,10 @@ a second call, or notebook 08, reads the same models.
 Table 1's rows (Sec. 4.2; all rows use the action label, "evaluated all together" over
 every action): future stream; first pose; scene as feature (F) or prompt token (T);
 target pose (P) or target position (XY); path. Row 9 is ours, not the paper's: row 8 with the
-target pose also given as the auto-encoder's indices (``GPTConfig.target_code``) and dropout
-0.1, i.e. ``GPTConfig.interaction()``, the configuration the interaction model uses.
+target pose also given as the auto-encoder's indices (``GPTConfig.target_code``) and odometry
+(``GPTConfig.odometry``), i.e. ``GPTConfig.interaction()``, the configuration the interaction model
+uses; row 10 is row 6 with odometry, ``GPTConfig.locomotion()``. Every row is trained the same way
+(``GPTTrainConfig``, past steps corrupted included).
 """
 from __future__ import annotations
 
@@ -45,6 +47,12 @@ class Row:
         return GPTConfig(action="prompt", **self.config)
 
 
+def _ours(cfg: GPTConfig) -> dict:
+    """The conditioning of one of our configurations as a Table 1 row (every row has the action prompt)."""
+    base = GPTConfig()
+    return {k: v for k, v in cfg.to_dict().items() if k != "action" and getattr(base, k) != v}
+
+
 TABLE1 = (
     Row(1, False, False, "-", "-", False, {}, (0.86, 4.83, 55.73, 93.93)),
     Row(2, False, True, "-", "-", False, {}, (0.86, 4.09, 69.56, 92.68)),
@@ -57,9 +65,10 @@ TABLE1 = (
         (0.48, 3.02, 71.76, 94.15)),
     Row(8, True, True, "T", "P", False, dict(scene="prompt", target="pose", target_via="stream"),
         (0.42, 3.13, 73.28, 94.29)),
-    Row(9, True, True, "T", "P+idx", False,
-        dict(scene="prompt", target="pose", target_via="stream", target_code=True, dropout=0.1),
-        (float("nan"),) * 4, note="ours: row 8 + the target pose as indices + dropout 0.1 (the interaction model)"),
+    Row(9, True, True, "T", "P+idx", False, _ours(GPTConfig.interaction()), (float("nan"),) * 4,
+        note="ours: row 8 + the target pose as indices + odometry (the interaction model, GPTConfig.interaction)"),
+    Row(10, True, True, "T", "XY", True, _ours(GPTConfig.locomotion()), (float("nan"),) * 4,
+        note="ours: row 6 + odometry (the locomotion model, GPTConfig.locomotion)"),
 )
 
 # Table 2: "first/last pose cond., scene prompt, but without action and path information" (PROX)
@@ -106,7 +115,7 @@ def _train(ds, vq, vinfo, cfg: GPTConfig, budget: Budget, seed: int, idx, retrai
 def table1(ds, budget: Budget = BUDGETS["full"], seed: int = 0, retrain: bool = False, progress: bool = True,
            rows=TABLE1) -> list[dict]:
     """Train and evaluate every row; returns one dict per row (our metrics and the paper's)."""
-    from .evaluate import evaluate_gpt
+    from .evaluate import condition_following, evaluate_gpt
     from .train_gpt import encode_split
 
     vq, vinfo, prior = _models(ds, budget, progress)
@@ -125,12 +134,18 @@ def table1(ds, budget: Budget = BUDGETS["full"], seed: int = 0, retrain: bool = 
             trained[key] = (gpt, info)
         ev = evaluate_gpt(gpt, vq, ds, idx=test_idx, first_pose=r.first, prior=prior, max_clips=budget.max_clips,
                           apd_cases=budget.apd_cases, seed=seed)
+        follow = {}
+        if cfg.target != "none":       # move the target (or goal and path end) by 15 cm: does the motion follow?
+            fo = condition_following(gpt, vq, ds, seed=seed, first_pose=r.first, max_clips=budget.max_clips)
+            key = "target_follow_" if cfg.target == "pose" else "goal_follow_"
+            follow = dict(follow_slope=fo[key + "slope"], follow_lateral_cm=fo[key + "lateral_cm"])
         out.append(dict(row=r.row, stream=r.stream, first=r.first, scene=r.scene, target=r.target, path=r.path, note=r.note,
                         nll=ev["nll"], apd_markers=ev["apd_markers"], noncollision=ev["noncollision"],
                         contact_002=ev["contact_002"], contact_001=ev["contact_001"], apd=ev["apd"],
                         fd_static=ev["fd_static"], fd_static_recon=ev["fd_static_recon"], path_err_cm=ev["path_err_cm"],
                         target_err_cm=ev["target_err_cm_interactions"], foot_skate=ev["foot_skate"],
                         train_seconds=info.get("train_seconds", 0.0), cached=bool(info.get("cached")),
+                        follow_slope=follow.get("follow_slope"), follow_lateral_cm=follow.get("follow_lateral_cm"),
                         seconds=time.perf_counter() - t0, test_clips=ev["samples"],
                         **_paper(r.paper)))
     return out
@@ -243,6 +258,7 @@ TABLE1_MD = [("row", "row"), ("stream", "stream"), ("first", "first"), ("scene",
              ("paper_apd_markers", "paper APD mark."), ("noncollision", "non-coll."),
              ("paper_noncollision", "paper non-coll."), ("contact_002", "contact 2 cm"), ("paper_contact", "paper contact"),
              ("fd_static", "FD_static"), ("fd_static_recon", "FD_static to AE recon."), ("path_err_cm", "path err cm"), ("target_err_cm", "target err cm"),
+             ("follow_slope", "follow slope"), ("follow_lateral_cm", "follow lateral cm"),
              ("train_seconds", "train s")]
 TABLE2_MD = [("optim", "optim"), ("nll", "NLL"), ("paper_nll", "paper NLL"), ("apd", "APD (m)"), ("paper_apd", "paper APD"),
              ("fd_static", "FD_static"), ("paper_fd_static", "paper FD"), ("fd_static_recon", "FD to AE recon."), ("noncollision", "non-coll."),

@@ -25,6 +25,18 @@ embedded with the GPT's own token embeddings, next to ``W_f p``. A linear map of
 positions tells the model roughly where to end; the indices tell it *which tokens* end
 there, and copying a token is what a GPT does well. On the tiny preset this lowers the
 interaction model's final-frame error and raises its contact rate (Table 1, rows 8 and 9).
+
+Our second addition, ``odometry`` (on in both configurations): the input of step t also carries
+where the tokens ``z_0 .. z_{t-1}`` have taken the body, ``p_t = sum_{s<t} d(z_s)``, with ``d`` a
+fixed per-book, per-code displacement fitted to the training set by least squares
+(``fit_odometry``; 3.4 cm off after 32 steps on the tiny preset's test clips, the auto-encoder's own
+decoding 2.8 cm), and, as feature-level conditioning (Eq. 3), where the conditions want the body
+seen from there: the path's point of step t minus ``p_t``, the next target's pelvis (the next step
+of T) minus ``p_t``, and the steps left until it. A token sequence encodes velocities; to end at a
+target the model must know how far it has come, and summing 30 token embeddings in its head is
+beyond a 3-layer GPT trained on 2,500 clips (without it, the interaction model's samples ended
+38 cm from their target pose and moved 0.45 cm for every cm the target moved). It is causal in
+the tokens: it reads past tokens only, the same way in training and in sampling.
 """
 from __future__ import annotations
 
@@ -35,8 +47,12 @@ import torch.nn.functional as F
 from torch import nn
 
 from data_synth.actions import ACTIONS
+from data_synth.skeleton import JOINT_INDEX
 
 from .conditioning import TARGET_DIM, Conditions, PointNet
+
+FEET = [JOINT_INDEX["left_ankle"], JOINT_INDEX["right_ankle"]]
+ODO_DIM = 14      # odometry features per step: position, to the path, to the next target's pelvis and feet, the same per step left, steps to it, has one
 
 MODES = {"scene": ("none", "prompt", "feature"), "action": ("none", "prompt", "feature"),
          "path": ("none", "feature", "stream"), "target": ("none", "pose", "xy"),
@@ -59,6 +75,7 @@ class GPTConfig:
     target: str = "none"        # none | pose (final joints) | xy (final root position)
     target_via: str = "prompt"  # prompt | feature | stream
     target_code: bool = False   # also give the target pose as its stage-1 indices (our addition)
+    odometry: bool = False      # tell each step where the past tokens have taken the body (our addition)
 
     def __post_init__(self):
         for k, allowed in MODES.items():
@@ -82,8 +99,9 @@ class GPTConfig:
 
     def to_dict(self):
         d = asdict(self)
-        if not d["target_code"]:     # added later: left out when off, so earlier checkpoints and cache keys stay valid
-            del d["target_code"]
+        for k in ("target_code", "odometry"):   # added later: left out when off, so earlier cache keys stay valid
+            if not d[k]:
+                del d[k]
         return d
 
     # the paper's configurations (Table 1; Sec. 3.5)
@@ -93,16 +111,19 @@ class GPTConfig:
 
     @classmethod
     def locomotion(cls, **kw):
-        """Row 6: future stream, scene prompt, path, target XY (plus action and first pose)."""
-        return cls(**{**dict(scene="prompt", action="prompt", path="stream", target="xy", target_via="stream"), **kw})
+        """Row 6: future stream, scene prompt, path, target XY (plus action and first pose), with odometry
+        (our addition, see the module docstring)."""
+        return cls(**{**dict(scene="prompt", action="prompt", path="stream", target="xy", target_via="stream",
+                             odometry=True), **kw})
 
     @classmethod
     def interaction(cls, **kw):
         """Row 8: future stream, scene prompt, target pose, no path (plus action and first pose),
-        with the target pose also given as indices (``target_code``, our addition: Table 1 row 9) and
-        dropout 0.1 (2,500 training clips: without it, this model overfits within its budget)."""
+        with the target pose also given as indices (``target_code``, our addition: Table 1 row 9) and odometry.
+        (Its overfitting is held back by ``GPTTrainConfig.corrupt``, not dropout, whose masks cost 10 % of
+        a CPU training step.)"""
         return cls(**{**dict(scene="prompt", action="prompt", target="pose", target_via="stream", target_code=True,
-                             dropout=0.1), **kw})
+                             odometry=True), **kw})
 
 
 class SelfAttention(nn.Module):
@@ -164,6 +185,11 @@ class PurposerGPT(nn.Module):
             self.mask_emb = nn.Parameter(torch.zeros(C))        # "this step carries a target"
             self.stream_pos = nn.Embedding(cfg.steps, C)
             self.stream = nn.ModuleList(Block(cfg, causal=False) for _ in range(cfg.n_layer))
+        if cfg.odometry:
+            # displacement (m, clip frame) of the body during a step, per book and code: fitted to the data
+            # (``fit_odometry``) before training, stored with the weights; summed over books
+            self.register_buffer("odo_table", torch.zeros(cfg.groups, cfg.codes, 2))
+            self.odo_enc = nn.Linear(ODO_DIM, C)
         self.blocks = nn.ModuleList(Block(cfg, causal=True) for _ in range(cfg.n_layer))
         self.ln_f = nn.LayerNorm(C)
         self.head = nn.Linear(C, cfg.groups * cfg.codes)        # G factorised heads, one matmul
@@ -185,6 +211,48 @@ class PurposerGPT(nn.Module):
             raise ValueError(f"indices must be in [0, {self.cfg.codes})")
         return sum(emb(idx[..., g]) for g, emb in enumerate(self.tok))
 
+    def step_displacement(self, idx):
+        """Odometry: ``(B, T', G)`` indices -> ``(B, T', 2)`` how far each step moves the body (m)."""
+        return self.odo_table[torch.arange(self.cfg.groups, device=idx.device), idx].sum(-2)
+
+    def steer(self, cond: Conditions, steps: int, batch: int, device):
+        """Where the conditions want the body, per step: ``(path (B, T', 2) or None, target pelvis and feet xy (B, T', 4),
+        steps until that target (B, T'), has a target (B, T'))``. The target of step t is the next step
+        ``s >= t`` of the set T (the target pose's pelvis, or the goal at the last step)."""
+        cfg = self.cfg
+        ar = torch.arange(steps, device=device)
+        if cfg.target == "pose":
+            j = cond.target.view(batch, steps, -1, 3)
+            txy = torch.cat([j[..., 0, :2], j[..., FEET, :2].mean(-2)], -1)             # pelvis, feet (B, T', 4)
+            mask = cond.target_mask
+        elif cfg.target == "xy":
+            txy = cond.goal[:, None].expand(batch, steps, 2).repeat(1, 1, 2)
+            mask = (ar == steps - 1)[None].expand(batch, steps)
+        else:
+            txy, mask = torch.zeros(batch, steps, 4, device=device), torch.zeros(batch, steps, dtype=torch.bool, device=device)
+        at = torch.where(mask, ar, steps)                                              # (B, T')
+        nxt = torch.cummin(at.flip(1), dim=1).values.flip(1)                           # next target step >= t
+        has = nxt < steps
+        q = torch.gather(txy, 1, nxt.clamp(max=steps - 1)[..., None].expand(-1, -1, 4))
+        return (cond.path if cfg.path != "none" else None), q, (nxt - ar + 1).float(), has
+
+    def odometry_features(self, pos, steer, t0: int = 0):
+        """``ODO_DIM`` features of steps ``t0 .. t0 + n - 1`` from ``pos (B, n, 2)``, the body's position
+        at the start of each (odometry), and the ``steer`` of :meth:`steer`: the position, the path's
+        next point and the next target relative to it, the steps to that target (a fraction of T')."""
+        path, q, tau, has = steer
+        sl = slice(t0, t0 + pos.shape[1])
+        to_path = path[:, sl] - pos if path is not None else torch.zeros_like(pos)
+        h = has[:, sl, None].float()
+        to_q = (q[:, sl] - pos.repeat(1, 1, 2)) * h
+        f = torch.cat([pos, to_path, to_q, to_q / tau[:, sl, None], tau[:, sl, None] / self.cfg.steps * h, h], -1)
+        return self.odo_enc(f)
+
+    def embed_target_codes(self, codes):
+        """``(B, T', G)`` target indices, -1 where a step carries none -> ``(B, T', C)`` (zero there)."""
+        present = (codes >= 0).all(-1, keepdim=True)
+        return self.embed_tokens(codes.clamp_min(0)) * present
+
     def _target_vec(self, cond: Conditions):
         """The target as one vector per clip (for prompt / feature use), ``(B, C)``."""
         if self.cfg.target == "pose":
@@ -192,7 +260,7 @@ class PurposerGPT(nn.Module):
             last = (cond.target * m[..., None]).sum(1) / m.sum(1, keepdim=True).clamp_min(1)
             vec = self.target_enc(last)
             if self.cfg.target_code:
-                vec = vec + (self.embed_tokens(cond.target_codes) * m[..., None]).sum(1) / m.sum(1, keepdim=True).clamp_min(1)
+                vec = vec + (self.embed_target_codes(cond.target_codes) * m[..., None]).sum(1) / m.sum(1, keepdim=True).clamp_min(1)
             return vec
         return self.target_enc(cond.goal)
 
@@ -251,8 +319,10 @@ class PurposerGPT(nn.Module):
                     m[:, -1] = 1
                 tgt = self.target_enc(cond.target) if cfg.target == "pose" else self.target_enc(cond.goal)[:, None]
                 if cfg.target_code:
-                    tgt = tgt + self.embed_tokens(cond.target_codes)
+                    tgt = tgt + self.embed_target_codes(cond.target_codes)
                 g0 = g0 + m * (tgt + self.mask_emb)
+        if cfg.odometry:
+            self._steer = self.steer(cond, steps, batch, device)
         return prompts, add, g0
 
     def stream_features(self, g0):
@@ -284,6 +354,10 @@ class PurposerGPT(nn.Module):
             g0 = g0_override
         tok = self.embed_tokens(idx) if tok_override is None else tok_override           # (B, T', C)
         inp = torch.cat([self.start.expand(B, 1, -1), tok[:, :-1]], 1) + add              # predicts z_0..z_{T'-1}
+        if self.cfg.odometry:                 # step t is told where z_0..z_{t-1} took the body (causal)
+            track = self.step_displacement(idx).cumsum(1)                                 # (B, T', 2) after each step
+            pos = torch.cat([torch.zeros_like(track[:, :1]), track[:, :-1]], 1)           # at the start of each step
+            inp = inp + self.odometry_features(pos, self._steer)
         x = torch.cat([prompts, inp], 1)
         P = prompts.shape[1]
         x = x + self.pos.weight[: P + Tp][None]
@@ -297,9 +371,12 @@ class PurposerGPT(nn.Module):
         logits = self.head(self.ln_f(x[:, P:]))
         return logits.view(B, Tp, self.cfg.groups, self.cfg.codes)
 
-    def nll(self, idx, cond=None, mask=None, skip: int = 0):
-        """Mean negative log-likelihood (nats per index) over valid steps ``>= skip``."""
-        logits = self(idx, cond)
+    def nll(self, idx, cond=None, mask=None, skip: int = 0, inputs=None):
+        """Mean negative log-likelihood (nats per index) of ``idx`` over valid steps ``>= skip``.
+
+        ``inputs`` (training): the indices to read as the past instead of ``idx`` (corrupted ones,
+        see ``train_gpt.corrupt``); odometry still reads ``idx``, where the body really went."""
+        logits = self(idx, cond, tok_override=None if inputs is None else self.embed_tokens(inputs))
         ce = F.cross_entropy(logits.flatten(0, 2), idx.flatten(), reduction="none").view(idx.shape)  # (B, T', G)
         w = torch.ones(idx.shape[:2], device=idx.device) if mask is None else mask.float()
         w = w.clone()
@@ -315,19 +392,30 @@ class PurposerGPT(nn.Module):
         n_obs = 0 if observed is None else observed.shape[1]
         tok = self.embed_tokens(observed) if n_obs else torch.zeros(batch, 0, self.cfg.n_embd, device=device)
         inp = torch.cat([self.start.expand(batch, 1, -1), tok], 1) + add[:, : n_obs + 1]
+        pos = torch.zeros(batch, 2, device=device)                   # odometry: where the body is
+        if self.cfg.odometry:
+            track = torch.zeros(batch, n_obs + 1, 2, device=device)
+            if n_obs:
+                track[:, 1:] = self.step_displacement(observed).cumsum(1)
+            inp = inp + self.odometry_features(track, self._steer)
+            pos = track[:, -1]
         x = torch.cat([prompts, inp], 1) + self.pos.weight[: P + n_obs + 1][None]
         caches = [dict() for _ in self.blocks]
         for l, blk in enumerate(self.blocks):
             x = blk(x, caches[l])
             if gs is not None:
                 x = torch.cat([x[:, :P], x[:, P:] + gs[l][:, : n_obs + 1]], 1)
-        state = dict(caches=caches, gs=gs, add=add, P=P, t=n_obs)      # t: the step the last logits predict
+        state = dict(caches=caches, gs=gs, add=add, P=P, t=n_obs, pos=pos,    # t: the step the last logits predict
+                     steer=self._steer if self.cfg.odometry else None)
         return state, self._logits(x[:, -1:])
 
     def step(self, state, idx_t):
         """Feed the indices ``(B, G)`` chosen for step ``state['t']``; get logits for the next step."""
         t = state["t"] + 1
         x = self.embed_tokens(idx_t[:, None]) + state["add"][:, t: t + 1] + self.pos.weight[state["P"] + t][None, None]
+        if self.cfg.odometry:
+            state["pos"] = state["pos"] + self.step_displacement(idx_t[:, None])[:, 0]
+            x = x + self.odometry_features(state["pos"][:, None], state["steer"], t0=t)
         for l, blk in enumerate(self.blocks):
             x = blk(x, state["caches"][l])
             if state["gs"] is not None:
@@ -337,3 +425,23 @@ class PurposerGPT(nn.Module):
 
     def _logits(self, x):
         return self.head(self.ln_f(x))[:, 0].view(x.shape[0], self.cfg.groups, self.cfg.codes)
+
+
+@torch.no_grad()
+def fit_odometry(idx: torch.Tensor, root: torch.Tensor, codes: int, factor: int = 2, ridge: float = 1.0) -> torch.Tensor:
+    """The displacement table ``(G, K, 2)`` of ``GPTConfig.odometry``: least squares (ridge ``ridge``) of
+    each step's root displacement (m) on the one-hot indices of its G books, over clips ``idx (N, T', G)``
+    with roots ``root (N, T, 3)`` (clip frame, the first frame at the origin)."""
+    N, Tp, G = idx.shape
+    if root.shape[:2] != (N, Tp * factor):
+        raise ValueError(f"root {tuple(root.shape)} does not match indices {tuple(idx.shape)} at {factor} frames a step")
+    pos = root[:, factor - 1::factor, :2].double()                                   # (N, T', 2) end of each step
+    y = torch.diff(pos, dim=1, prepend=torch.zeros_like(pos[:, :1])).flatten(0, 1)   # (N T', 2)
+    cols = (idx + torch.arange(G) * codes).flatten(0, 1)                              # (N T', G) one-hot columns
+    xtx = torch.zeros(G * codes, G * codes, dtype=torch.float64)
+    ones = torch.ones(cols.shape[0], G, dtype=torch.float64)
+    for a in range(G):                                                                 # X^T X from co-occurrence counts
+        xtx.index_put_((cols[:, a:a + 1].expand(-1, G), cols), ones, accumulate=True)
+    xty = torch.zeros(G * codes, 2, dtype=torch.float64).index_add_(0, cols.flatten(), y.repeat_interleave(G, 0))
+    w = torch.linalg.solve(xtx + ridge * torch.eye(G * codes, dtype=torch.float64), xty)
+    return w.view(G, codes, 2).float()

@@ -4,7 +4,7 @@ All functions take torch tensors, batch-first, and validate their input:
 
 - ``apd``: average pairwise distance of K samples with the same inputs: per frame, the sum
   of pairwise L2 distances divided by K(K-1), averaged over frames (and cases);
-- ``noncollision``: fraction of body-surface points with signed distance > 0, per frame [62];
+- ``noncollision``: fraction of body-surface points outside furniture and walls, per frame [62];
 - ``contact``: whether the minimum body-to-scene signed distance is below a threshold
   (0.02 m, HUMANISE; 0.01 m for PROX tables) [52];
 - ``path_error``: XY distance between the root and the conditioning path at each latent step;
@@ -54,16 +54,17 @@ def apd(samples) -> float:
 
 
 def noncollision(scene_sdf, points: torch.Tensor) -> torch.Tensor:
-    """Per-frame fraction of body points outside the furniture. ``points (T, P, 3) -> (T,)``.
+    """Per-frame fraction of body points outside the scene's solids. ``points (T, P, 3) -> (T,)``.
 
     ``scene_sdf`` maps ``(..., 3)`` points to signed distances (negative inside), or is a
-    ``Scene`` (its fast ``inside`` test is used).
+    ``Scene``: then furniture *and walls* count (``Scene.solid``: a point beyond the room's
+    rectangle is in a wall), so a motion that walks out of the room collides.
     """
     if points.dim() != 3 or points.shape[-1] != 3:
         raise ValueError(f"body points must be (T, P, 3), got {tuple(points.shape)}")
     _finite("body points", points)
-    if hasattr(scene_sdf, "inside"):
-        return (~scene_sdf.inside(points)).float().mean(-1)
+    if hasattr(scene_sdf, "solid"):
+        return (~scene_sdf.solid(points)).float().mean(-1)
     return (scene_sdf(points) > 0).float().mean(-1)
 
 

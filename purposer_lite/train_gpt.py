@@ -10,8 +10,8 @@ from tqdm.auto import tqdm
 
 from .autoencoder import MotionVQ
 from .checkpoint import CheckpointError, cache_dir, config_key, load_checkpoint, load_state, reproducible, save_checkpoint
-from .conditioning import conditions_from_split
-from .gpt import GPTConfig, PurposerGPT
+from .conditioning import TargetSteps, conditions_from_split
+from .gpt import GPTConfig, PurposerGPT, fit_odometry
 from .train_vq import default_device, one_cycle
 
 
@@ -21,7 +21,22 @@ class GPTTrainConfig:
     batch_size: int = 32
     lr: float = 2e-3
     weight_decay: float = 0.01
+    corrupt: float = 0.5        # share of past steps read as random indices (T2M-GPT's remedy for exposure bias)
     seed: int = 0
+
+
+def corrupt(idx: torch.Tensor, p: float, codes: int, generator: torch.Generator) -> torch.Tensor:
+    """``idx (B, T', G)`` with each step replaced by random indices with probability ``p``.
+
+    Read as the past (``PurposerGPT.nll(inputs=...)``) while the loss still asks for the true next
+    step: a model trained on clean pasts only learns to continue them, and once its own samples
+    drift from anything in the data it does not steer back towards its target (T2M-GPT, Zhang et
+    al. 2023, corrupts its training sequences the same way)."""
+    if p <= 0:
+        return idx
+    hit = torch.rand(idx.shape[:2], generator=generator) < p
+    rnd = torch.randint(codes, idx.shape, generator=generator)
+    return torch.where(hit[..., None].to(idx.device), rnd.to(idx.device), idx)
 
 
 @torch.no_grad()
@@ -48,8 +63,15 @@ def train_gpt(model: PurposerGPT, idx: torch.Tensor, split: dict, cfg: GPTTrainC
     if model.cfg.target_code and vq is None:
         raise ValueError("this GPT reads target poses as indices (target_code): pass the auto-encoder, train_gpt(..., vq=vq)")
     torch.manual_seed(cfg.seed)
+    if model.cfg.odometry:
+        model.odo_table.copy_(fit_odometry(idx, split["root"], model.cfg.codes, split["root"].shape[1] // idx.shape[1]))
     model.to(device).train()
     cond_all = conditions_from_split(split, idx.shape[1], vq=vq if model.cfg.target_code else None)
+    # Eq. 7's T: a random subset of steps per batch, where the target reaches the stream at its own step
+    steps_T = None
+    if model.cfg.target == "pose" and model.cfg.target_via == "stream":
+        codes = cond_all.target_codes[:, -1] if model.cfg.target_code else None
+        steps_T = TargetSteps(split, idx.shape[1], codes=codes)
     try:                          # the fused kernel: the same update, a few ms a step faster on a CPU (torch >= 2.4)
         opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, betas=(0.9, 0.95),
                                 fused=True)
@@ -62,7 +84,9 @@ def train_gpt(model: PurposerGPT, idx: torch.Tensor, split: dict, cfg: GPTTrainC
     bar = tqdm(range(cfg.steps), desc=desc, disable=not progress, mininterval=1.0)
     for step in bar:
         b = torch.randint(len(idx), (cfg.batch_size,), generator=g)
-        loss = model.nll(idx[b].to(device), cond_all.index(b).to(device))
+        cond = cond_all.index(b) if steps_T is None else steps_T.apply(cond_all.index(b), b, g)
+        inputs = corrupt(idx[b], cfg.corrupt, model.cfg.codes, g)
+        loss = model.nll(idx[b].to(device), cond.to(device), inputs=inputs.to(device))
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)

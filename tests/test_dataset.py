@@ -42,9 +42,46 @@ def test_scene_points_in_clip_frame(debug_dataset):
         assert float(scene.sdf(world[furn]).abs().max()) < 1e-3
         floor = c["point_labels"] == 0
         assert float(world[floor][:, 2].abs().max()) < 0.021
-        # ...and they were cropped around the clip
-        centre = clip_to_world(c["root"], c["frame"].tolist())[:, :2].mean(0)
+        # ...and they were cropped around the clip's first frame
+        centre = clip_to_world(c["root"][:1], c["frame"].tolist())[0, :2]
         assert float((world[:, :2] - centre).norm(dim=-1).max()) <= 3.0 + 1e-4
+
+
+def test_scene_crop_does_not_see_the_future(scene, grid):
+    """What the model sees of the room depends on the first frame only: move every later frame
+    of a clip (here by 2 m) and the crop stays the same, point for point."""
+    from dataclasses import replace as dc_replace
+
+    from data_synth.actions import generate_clip
+
+    cfg = DatasetConfig()
+    pts, labs = scene.point_cloud(cfg.points_per_scene, seed=0)
+    pts, labs = pts.numpy().astype(np.float64), labs.numpy()
+    clip = generate_clip(scene, grid, "sit", np.random.default_rng(3))
+    moved = dc_replace(clip, root=clip.root.copy(), joints=clip.joints.copy())
+    moved.root[1:, :2] += 2.0
+    moved.joints[1:, :, :2] += 2.0
+    a = dataset._canonicalise(clip, pts, labs, cfg, np.random.default_rng(5))
+    b = dataset._canonicalise(moved, pts, labs, cfg, np.random.default_rng(5))
+    assert np.array_equal(a["points"], b["points"]) and np.array_equal(a["point_labels"], b["point_labels"])
+    assert not np.allclose(a["root"], b["root"])                       # (the motion did change)
+    # ...while moving the first frame moves the crop
+    first = dc_replace(clip, root=clip.root.copy())
+    first.root[0, :2] += 1.0
+    c = dataset._canonicalise(first, pts, labs, cfg, np.random.default_rng(5))
+    assert not np.array_equal(a["points"], c["points"])
+
+
+def test_interaction_clips_vary_where_they_end(debug_dataset):
+    """Where a sit or lie clip ends, seen from its first frame, must vary (issue 15): otherwise a
+    target pose says nothing the action does not, and a model learns to ignore it."""
+    from data_synth.stats import end_spread
+
+    s = end_spread(list(debug_dataset.splits.values()))
+    for a in ("sit", "lie"):
+        if a in s["end_offset_std_m"]:
+            assert min(s["end_offset_std_m"][a]) > 0.15, (a, s)
+            assert s["start_to_end_m"][a]["p90"] - s["start_to_end_m"][a]["p10"] > 0.3, (a, s)
 
 
 def test_world_clip_round_trip():
@@ -112,3 +149,18 @@ def test_stats_ground_truth(debug_dataset):
     assert s["scenes_in_both_splits"] == 0
     assert sum(s["clips_per_action"].values()) == 50
     assert s["gt_noncollision"] >= 0.99 and s["gt_contact_002"] >= 0.95 and s["foot_skate"] <= 0.05
+    for a, q in s["start_to_end_m"].items():
+        assert 0 <= q["p10"] <= q["p50"] <= q["p90"], (a, q)
+    assert set(s["end_offset_std_m"]) <= set(s["clips_per_action"])
+
+
+def test_end_spread_known_answer():
+    from data_synth.actions import ACTIONS
+    from data_synth.stats import end_spread
+
+    root = torch.zeros(4, 8, 3)
+    root[:, -1, :2] = torch.tensor([[1.0, 0.0], [3.0, 0.0], [0.0, 2.0], [0.0, -2.0]])
+    s = end_spread([dict(root=root, action=torch.full((4,), ACTIONS.index("sit")))])
+    assert s["end_offset_std_m"]["sit"] == pytest.approx([float(torch.tensor([1.0, 3, 0, 0]).std()),
+                                                         float(torch.tensor([0.0, 0, 2, -2]).std())], abs=1e-3)
+    assert s["start_to_end_m"]["sit"]["p50"] == pytest.approx(2.0)

@@ -105,14 +105,16 @@ def test_experiments_cli_tiny_budget(debug_dataset_dir, tmp_path):
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout)
     rows = res["rows"]
-    assert [row["row"] for row in rows] == list(range(1, 10))       # the paper's 8 rows and our row 9
+    assert [row["row"] for row in rows] == list(range(1, 11))       # the paper's 8 rows and our rows 9, 10
     for row in rows:
         for key in ("nll", "apd_markers", "noncollision", "contact_002", "fd_static", "path_err_cm", "target_err_cm"):
             assert math.isfinite(row[key]), (row["row"], key)
         assert 0 <= row["noncollision"] <= 1 and row["apd_markers"] >= 0
     assert rows[1]["train_seconds"] == 0.0                 # row 2 reuses row 1's model (first pose is a test-time choice)
     assert rows[8]["paper_nll"] is None and rows[8]["target"] == "P+idx"   # not in the paper
-    assert (tmp_path / "out" / "table1.csv").read_text().count("\n") == 10
+    for row in rows:                                       # does it go where it is told (rows with a target or goal)
+        assert (row["follow_slope"] is None) == (row["target"] == "-"), row
+    assert (tmp_path / "out" / "table1.csv").read_text().count("\n") == 11
     md = (tmp_path / "out" / "table1.md").read_text()
     assert "| 8 |" in md and "| 9 |" in md
     r = run("table2", "--out", str(tmp_path / "out"), "--data", str(debug_dataset_dir), "--budget", "tiny", "--json", env=env)

@@ -171,7 +171,7 @@ def test_target_codes_are_the_held_pose_encoded(debug_dataset):
     n = len(d["root"])
     held_r, held_q = d["root"][:, -1:].repeat(1, 16, 1), d["rot6d"][:, -1:].repeat(1, 16, 1, 1)
     assert torch.equal(c.target_codes[:, -1], vq.encode(held_r, held_q)[:, -1])      # the pose held for 16 frames
-    assert c.target_codes.shape == (n, 32, 3) and not c.target_codes[:, :-1].any()   # only where the mask is
+    assert c.target_codes.shape == (n, 32, 3) and (c.target_codes[:, :-1] == -1).all()   # only where the mask is
     assert torch.equal(pose_codes(vq, d["root"][:2, -1], d["rot6d"][:2, -1]), c.target_codes[:2, -1])
     with pytest.raises(ValueError, match="root \\(B, 3\\) and rot6d"):
         pose_codes(vq, d["root"][:2], d["rot6d"][:2, -1])
@@ -244,3 +244,63 @@ def test_cached_gpt_survives_a_moved_cache_and_trains_reproducibly(tmp_path, mon
     assert info["cached"] and info["path"].startswith(str(moved))
     retrained, _ = pretrained_gpt(debug_dataset, vq, vq_path, cfg, train, progress=False, retrain=True)
     assert all(torch.equal(v, retrained.state_dict()[k]) for k, v in gpt.state_dict().items())
+
+
+def test_target_steps_at_training_are_a_random_subset(debug_dataset):
+    """Eq. 7's set T in training: random steps, each with the pose of its own step; the last step's
+    indices only where the last step is in T; redrawn every batch; fixed by the generator's seed."""
+    from purposer_lite.conditioning import TargetSteps
+
+    d = debug_dataset.train
+    steps = d["root"].shape[1] // 2
+    codes = torch.randint(0, 11, (len(d["root"]), 3))
+    ts = TargetSteps(d, steps, codes=codes, p_step=0.3, p_last=0.9, p_only_last=0.0)
+    base = conditions_from_split(d, steps)
+    rows = torch.arange(len(d["root"])).repeat(20)
+    c = ts.apply(base.index(rows), rows, torch.Generator().manual_seed(0))
+    m = c.target_mask
+    assert not m[:, 0].any()                                        # the observed first step carries none
+    assert 0.2 < float(m[:, 1:-1].float().mean()) < 0.4 and 0.8 < float(m[:, -1].float().mean()) < 1.0
+    assert (m[:, 1:-1].sum(1) > 0).float().mean() > 0.5             # not only the last
+    joints = d["joints"][rows].view(len(rows), steps, 2, -1, 3)[:, :, 1]     # each step's last frame (B, T', J, 3)
+    t = c.target.view(len(rows), steps, -1, 3)
+    assert torch.equal(t[m], joints[m]) and not t[~m].any()
+    assert torch.equal(c.target[m[:, -1], -1], d["joints"][rows[m[:, -1]], -1].flatten(-2))   # the final pose at the last step
+    tc = c.target_codes
+    assert torch.equal(tc[m[:, -1], -1], codes[rows[m[:, -1]]]) and (tc[~m[:, -1], -1] == -1).all()
+    assert (tc[:, :-1] == -1).all()                                 # waypoints carry no indices
+    again = ts.apply(base.index(rows), rows, torch.Generator().manual_seed(0))
+    other = ts.apply(base.index(rows), rows, torch.Generator().manual_seed(1))
+    assert torch.equal(again.target_mask, m) and not torch.equal(other.target_mask, m)
+
+
+def test_training_feeds_the_stream_random_target_steps(debug_dataset, monkeypatch):
+    """train_gpt gives a stream target-pose model waypoints (not only the last step); a prompt one
+    the last step only (a prompt token has no step to put a waypoint at)."""
+    from purposer_lite.autoencoder import MotionVQ, VQConfig
+    from purposer_lite.train_gpt import GPTTrainConfig, encode_split, gpt_config_for, train_gpt
+
+    vq = MotionVQ(VQConfig(width=16, blocks=1, groups=2, codes=8, code_dim=2)).eval()
+    idx = encode_split(vq, debug_dataset.train)
+    seen = {}
+    for name, cfg in (("stream", GPTConfig.interaction(n_layer=1, n_embd=16, n_head=2, point_width=8)),
+                      ("prompt", GPTConfig(scene="prompt", action="prompt", target="pose", target_via="prompt",
+                                           n_layer=1, n_embd=16, n_head=2, point_width=8))):
+        m = PurposerGPT(gpt_config_for(vq, debug_dataset.frames, cfg))
+        masks = []
+        orig = m.nll
+        monkeypatch.setattr(m, "nll", lambda idx, cond, **kw: (masks.append(cond.target_mask.clone()), orig(idx, cond, **kw))[1])
+        train_gpt(m, idx, debug_dataset.train, GPTTrainConfig(steps=6, batch_size=16), device="cpu", progress=False, vq=vq)
+        seen[name] = torch.cat(masks)
+    assert seen["stream"][:, 1:-1].any() and not seen["prompt"][:, :-1].any() and seen["prompt"][:, -1].all()
+
+
+def test_target_codes_minus_one_means_none():
+    m, c = model("interaction"), make_cond()
+    idx = torch.randint(0, 11, (2, T, 3))
+    none = replace(c, target_codes=torch.full_like(c.target_codes, -1))
+    zero_emb = replace(c, target_codes=c.target_codes.clone())
+    assert not torch.allclose(m(idx, none), m(idx, zero_emb))       # indices matter where given
+    assert m.embed_target_codes(none.target_codes).abs().sum() == 0
+    with pytest.raises(ValueError, match="-1 where absent"):
+        m(idx, replace(c, target_codes=torch.full_like(c.target_codes, -2)))

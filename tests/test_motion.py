@@ -88,3 +88,44 @@ def test_bad_requests(scene, grid, rng):
         generate_clip(scene, grid, "sit", rng, object_id=99)
     with pytest.raises(ActionError, match="at least 8 frames"):
         generate_clip(scene, grid, "walk", rng, frames=2)
+
+
+def test_clips_are_windows_of_varied_performances():
+    """Sit clips start at many distances from where they end (standing, mid-stride, mid-turn); walk
+    clips sometimes start or end mid-stride; every sit still ends seated on its object."""
+    from data_synth.navigation import OccupancyGrid
+    from data_synth.scene import generate_scene
+
+    dist, first_speed, last_speed = [], [], []
+    for sid in range(3):
+        scene = generate_scene(sid, seed=1)
+        grid = OccupancyGrid(scene)
+        for k in range(8):
+            sit = generate_clip(scene, grid, "sit", np.random.default_rng([sid, k]))
+            dist.append(float(np.linalg.norm(sit.root[-1, :2] - sit.root[0, :2])))
+            assert sit.body_contact[-1]
+            walk = generate_clip(scene, grid, "walk", np.random.default_rng([sid, k, 1]))
+            v = np.linalg.norm(np.diff(walk.root[:, :2], axis=0), axis=1) * 30
+            first_speed.append(v[0]), last_speed.append(v[-1])
+    assert min(dist) < 0.7 and max(dist) > 1.2, sorted(dist)
+    assert max(first_speed) > 0.8 and min(first_speed) < 0.3       # some start mid-stride, some from a standstill
+    assert max(last_speed) > 0.5                                    # some end mid-stride
+
+
+def test_walking_onto_a_seat_ends_in_a_pivot(scene, grid):
+    """plan_walk with exact final spots: the walk lands on them, and turns towards the final heading
+    while walking in (the last strides lead), so no more than one pair of in-place steps follows."""
+    from data_synth.locomotion import Feet, Style, plan_walk, wrap
+
+    style = Style()
+    start = Feet.standing(np.array([0.0, 0.0]), 0.0, style.stance_width)
+    goal = Feet.standing(np.array([2.0, 0.0]), np.pi, style.stance_width)     # a half turn at the end
+    steps, cur = plan_walk(start, np.array([[0.0, 0.0], [2.0, 0.0]]), style, final_feet=goal)
+    assert np.allclose(cur.xy, goal.xy) and np.allclose(wrap(cur.yaw - goal.yaw), 0)
+    yaws = np.array([y for _, _, y in steps])
+    turning = np.abs(wrap(yaws - np.pi)) < np.abs(wrap(yaws - 0.0))
+    assert turning.sum() <= 4                                              # 2 leading strides + 1 pair
+    last = {0: 0.0, 1: 0.0}
+    for f, _, y in steps:                                                  # no foot spins more than 140 degrees a swing
+        assert abs(wrap(y - last[f])) <= np.deg2rad(140), (f, y, last[f])
+        last[f] = y
