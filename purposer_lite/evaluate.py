@@ -6,8 +6,6 @@ pose prior), and APD on joints and markers from K=20 samples of ``apd_cases`` cl
 """
 from __future__ import annotations
 
-from dataclasses import replace
-
 import torch
 
 from data_synth.actions import ACTIONS
@@ -18,6 +16,7 @@ from . import metrics
 from .autoencoder import MotionVQ
 from .conditioning import conditions_from_split
 from .features import motion_joints
+from .generate import move_target
 from .gpt import PurposerGPT
 from .pose_prior import fd_static
 from .sampling import sample
@@ -201,13 +200,8 @@ def condition_following(gpt: PurposerGPT, vq: MotionVQ, ds, split: str = "test",
         d[axis] = shift
         ends = []
         for sign in (1.0, -1.0):
-            c = replace(cond)
-            if pose:
-                t = cond.target.view(len(clips), steps, -1, 3).clone()
-                t[..., :2] += sign * d * cond.target_mask[..., None, None]
-                c.target = t.flatten(-2)                  # the indices of a held pose do not depend on where it is
-            else:
-                c.goal = cond.goal + sign * d
+            c = move_target(cond, sign * d)           # the target pose or the goal
+            if not pose:
                 c.path = cond.path + sign * d * ramp[None, :, None]
             smp = torch.cat([sample(gpt, c.index(slice(s, s + 256)), k=k, seed=seed + s,
                                     observed=idx[s:s + 256, :1] if first_pose else None).cpu()

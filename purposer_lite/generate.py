@@ -60,3 +60,33 @@ def check_path_in_room(scene, frame, path: torch.Tensor, margin: float = 0.0) ->
         x, y = world[k]
         raise ValueError(f"path point {k} at ({x:.2f}, {y:.2f}) is outside room {scene.id} "
                          f"[0, {scene.size[0]:.2f}] x [0, {scene.size[1]:.2f}]")
+
+
+def move_target(cond, shift) -> "Conditions":
+    """A copy of ``cond`` whose target pose (every joint, at every step of ``target_mask``) and goal are
+    moved by ``shift (2,)`` metres in the clip frame. The target's indices (``target_codes``) stay: a held
+    pose encodes the same wherever it is (the auto-encoder reads velocities, not positions)."""
+    from dataclasses import replace
+
+    shift = torch.as_tensor(shift, dtype=torch.float32).reshape(2)
+    out = replace(cond)
+    if cond.target is not None:
+        B, T = cond.target.shape[:2]
+        t = cond.target.view(B, T, -1, 3).clone()
+        t[..., :2] += shift * cond.target_mask[..., None, None]
+        out.target = t.flatten(-2)
+    if cond.goal is not None:
+        out.goal = cond.goal + shift
+    return out
+
+
+def seat_axis(ds, split: str, i: int) -> torch.Tensor:
+    """The direction ``(2,)`` across the seat (or mattress) of clip ``i``'s object, in the clip's frame."""
+    d = ds.splits[split]
+    if int(d["object_id"][i]) < 0:
+        raise ValueError(f"{split} clip {i} has no object")
+    obj = ds.scene(int(d["scene_id"][i])).object(int(d["object_id"][i]))
+    along = obj.surface_world("seat")[2]
+    yaw = float(d["frame"][i][2])
+    c, s = np.cos(-yaw), np.sin(-yaw)
+    return torch.tensor([c * along[0] - s * along[1], s * along[0] + c * along[1]], dtype=torch.float32)

@@ -321,8 +321,6 @@ class PurposerGPT(nn.Module):
                 if cfg.target_code:
                     tgt = tgt + self.embed_target_codes(cond.target_codes)
                 g0 = g0 + m * (tgt + self.mask_emb)
-        if cfg.odometry:
-            self._steer = self.steer(cond, steps, batch, device)
         return prompts, add, g0
 
     def stream_features(self, g0):
@@ -357,7 +355,7 @@ class PurposerGPT(nn.Module):
         if self.cfg.odometry:                 # step t is told where z_0..z_{t-1} took the body (causal)
             track = self.step_displacement(idx).cumsum(1)                                 # (B, T', 2) after each step
             pos = torch.cat([torch.zeros_like(track[:, :1]), track[:, :-1]], 1)           # at the start of each step
-            inp = inp + self.odometry_features(pos, self._steer)
+            inp = inp + self.odometry_features(pos, self.steer(cond, steps, B, idx.device))
         x = torch.cat([prompts, inp], 1)
         P = prompts.shape[1]
         x = x + self.pos.weight[: P + Tp][None]
@@ -392,12 +390,13 @@ class PurposerGPT(nn.Module):
         n_obs = 0 if observed is None else observed.shape[1]
         tok = self.embed_tokens(observed) if n_obs else torch.zeros(batch, 0, self.cfg.n_embd, device=device)
         inp = torch.cat([self.start.expand(batch, 1, -1), tok], 1) + add[:, : n_obs + 1]
-        pos = torch.zeros(batch, 2, device=device)                   # odometry: where the body is
+        pos, steer = torch.zeros(batch, 2, device=device), None           # odometry: where the body is
         if self.cfg.odometry:
+            steer = self.steer(cond, steps, batch, device)
             track = torch.zeros(batch, n_obs + 1, 2, device=device)
             if n_obs:
                 track[:, 1:] = self.step_displacement(observed).cumsum(1)
-            inp = inp + self.odometry_features(track, self._steer)
+            inp = inp + self.odometry_features(track, steer)
             pos = track[:, -1]
         x = torch.cat([prompts, inp], 1) + self.pos.weight[: P + n_obs + 1][None]
         caches = [dict() for _ in self.blocks]
@@ -406,7 +405,7 @@ class PurposerGPT(nn.Module):
             if gs is not None:
                 x = torch.cat([x[:, :P], x[:, P:] + gs[l][:, : n_obs + 1]], 1)
         state = dict(caches=caches, gs=gs, add=add, P=P, t=n_obs, pos=pos,    # t: the step the last logits predict
-                     steer=self._steer if self.cfg.odometry else None)
+                     steer=steer)
         return state, self._logits(x[:, -1:])
 
     def step(self, state, idx_t):

@@ -21,7 +21,7 @@ from .quantizer import ProductQuantizer
 
 @dataclass(frozen=True)
 class VQTrainConfig:
-    steps: int = 1300           # about 100 s on 2 CPU cores with the tiny preset
+    steps: int = 2000           # about 3 minutes on 2 CPU cores with the tiny preset
     batch_size: int = 32
     lr: float = 3e-3
     w_pos: float = 20.0

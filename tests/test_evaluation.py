@@ -131,3 +131,41 @@ def test_experiments_cli_bad_input(tmp_path):
                       (("table1", "--out", str(tmp_path), "--budget", "huge"), "invalid choice")]:
         r = run(*args)
         assert r.returncode != 0 and msg in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+@pytest.mark.parametrize("follow", [1.0, 0.5, 0.0])
+def test_condition_following_known_answers(debug_dataset, monkeypatch, follow):
+    """A stand-in model whose motion ends at ``follow`` times its target's pelvis (plus a fixed sideways
+    offset that does not depend on the target): the slope is ``follow`` and nothing moves across."""
+    from purposer_lite import evaluate
+    from purposer_lite.autoencoder import MotionVQ, VQConfig
+    from purposer_lite.gpt import GPTConfig, PurposerGPT
+
+    vq = MotionVQ(VQConfig(width=16, blocks=1, groups=2, codes=8, code_dim=2)).eval()
+    ends = []                                              # the fake indices carry a row number into this
+
+    def fake_sample(gpt, cond, k=1, seed=0, observed=None, **kw):
+        B = cond.batch_size()
+        goal = cond.target.view(B, cond.target.shape[1], -1, 3)[:, -1, 0, :2] if gpt.cfg.target == "pose" else cond.goal
+        rows = follow * goal.repeat_interleave(k, 0) + torch.tensor([0.3, -0.1])
+        out = torch.zeros(B * k, 32, 2, dtype=torch.long)
+        out[:, 0, 0] = torch.arange(len(ends), len(ends) + len(rows))
+        ends.extend(rows)
+        return out
+
+    def fake_decode(vq_, idx):
+        root = torch.zeros(len(idx), 64, 3)
+        root[:, -1, :2] = torch.stack([ends[int(i)] for i in idx[:, 0, 0]])
+        return root, torch.zeros(len(idx), 64, 22, 6)
+
+    monkeypatch.setattr(evaluate, "sample", fake_sample)
+    monkeypatch.setattr(evaluate, "decode", fake_decode)
+    for cfg, key in ((GPTConfig.interaction(groups=2, codes=8, steps=32, n_layer=1, n_embd=16, n_head=2), "target_follow_"),
+                     (GPTConfig.locomotion(groups=2, codes=8, steps=32, n_layer=1, n_embd=16, n_head=2), "goal_follow_")):
+        out = evaluate.condition_following(PurposerGPT(cfg), vq, debug_dataset, split="train", k=2)
+        assert out[key + "slope"] == pytest.approx(follow, abs=1e-5)
+        assert out[key + "lateral_cm"] == pytest.approx(0.0, abs=1e-4)
+        assert out[key + "clips"] > 0
+    with pytest.raises(ValueError, match="needs a model conditioned"):
+        evaluate.condition_following(PurposerGPT(GPTConfig(groups=2, codes=8, steps=32, n_layer=1, n_embd=16, n_head=2)),
+                                     vq, debug_dataset)

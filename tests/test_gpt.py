@@ -1,6 +1,7 @@
 import math
 from dataclasses import replace
 
+import numpy as np
 import pytest
 import torch
 
@@ -304,3 +305,24 @@ def test_target_codes_minus_one_means_none():
     assert m.embed_target_codes(none.target_codes).abs().sum() == 0
     with pytest.raises(ValueError, match="-1 where absent"):
         m(idx, replace(c, target_codes=torch.full_like(c.target_codes, -2)))
+
+
+def test_move_target_and_seat_axis(debug_dataset):
+    from purposer_lite.generate import move_target, seat_axis
+
+    d = debug_dataset.test
+    i = int(((d["action"] == 1) | (d["action"] == 3)).nonzero()[0])
+    c = conditions_from_split(d, 32, idx=slice(i, i + 1))
+    m = move_target(c, torch.tensor([0.1, -0.2]))
+    t0, t1 = c.target.view(1, 32, -1, 3), m.target.view(1, 32, -1, 3)
+    assert torch.allclose(t1[0, -1, :, :2] - t0[0, -1, :, :2], torch.tensor([0.1, -0.2]).expand(22, 2))
+    assert torch.equal(t1[0, :-1], t0[0, :-1]) and torch.equal(t1[..., 2], t0[..., 2])     # only where T is, only in xy
+    assert torch.allclose(m.goal - c.goal, torch.tensor([[0.1, -0.2]]))
+    a = seat_axis(debug_dataset, "test", i)
+    assert abs(float(a.norm()) - 1) < 1e-5
+    from data_synth.dataset import clip_to_world
+    obj = debug_dataset.scene(int(d["scene_id"][i])).object(int(d["object_id"][i]))
+    w = clip_to_world(torch.stack([torch.zeros(2), a]), d["frame"][i].tolist())
+    assert np.allclose(w[1] - w[0], obj.surface_world("seat")[2], atol=1e-5)              # back in the room: the seat's axis
+    with pytest.raises(ValueError, match="has no object"):
+        seat_axis(debug_dataset, "test", int((d["object_id"] < 0).nonzero()[0]))

@@ -113,7 +113,8 @@ def run_notebook_in_lab(pw, base, token, name, tmp, timeout_s):
             page.wait_for_selector(".jp-Notebook-ExecutionIndicator[data-status='idle']", timeout=90_000)
         # Run > Run All Cells, through the menu bar like a user
         page.get_by_role("menuitem", name="Run", exact=True).click(timeout=30_000)
-        page.get_by_role("menuitem", name="Run All Cells", exact=True).click(timeout=30_000)
+        # by its label: JupyterLab 4.7 gives this entry role "menuitemcheckbox", 4.6 gave "menuitem"
+        page.locator("li.lm-Menu-item:has(> .lm-Menu-itemLabel:text-is('Run All Cells'))").click(timeout=30_000)
         t0 = time.time()
         page.wait_for_timeout(3000)
         while True:
