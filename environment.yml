@@ -21,6 +21,7 @@ dependencies:
   - pytest>=7.0
   - nbval>=0.10
   - networkx>=3.0
+  - hypothesis>=6.0
   - pip:
       - playwright>=1.40
       - -e .

@@ -5,6 +5,7 @@ import argparse
 import json
 import sys
 
+from .checks import positive_int, seed_arg
 from .dataset import PRESETS, DatasetError, build, is_built, load
 
 
@@ -36,16 +37,14 @@ def main(argv=None) -> int:
     b = sub.add_parser("build", help="build a dataset (reused if one with the same config is there)")
     b.add_argument("--out", required=True, help="dataset directory")
     b.add_argument("--preset", default="tiny", choices=sorted(PRESETS), help="dataset size (default: tiny)")
-    b.add_argument("--seed", type=int, default=0)
-    b.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    b.add_argument("--seed", type=seed_arg, default=0)
+    b.add_argument("--workers", type=positive_int, default=None, help="processes (default: all cores)")
     b.add_argument("--force", action="store_true", help="rebuild even if a matching dataset exists")
     b.add_argument("--quiet", action="store_true", help="no progress bar")
     s = sub.add_parser("stats", help="ground-truth statistics of a dataset")
     s.add_argument("dir")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     a = p.parse_args(argv)
-    if a.cmd == "build" and a.seed < 0:
-        p.error(f"--seed must be >= 0, got {a.seed}")
     if a.cmd == "build" and a.workers is not None and a.workers < 1:
         p.error(f"--workers must be >= 1, got {a.workers}")
     try:

@@ -19,6 +19,7 @@ import hashlib
 import json
 import os
 import time
+import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -27,11 +28,13 @@ import torch
 from tqdm.auto import tqdm
 
 from .actions import ACTIONS, ActionError, generate_clip
+from .checks import check_seed
+from .files import atomic_write
 from .furniture import LABELS
 from .navigation import OccupancyGrid
 from .scene import POINT_LABELS, Scene, SceneConfig, generate_scene
 
-DATA_VERSION = 2     # 2: windows of varied performances, cluttered rooms, crops centred on the first frame
+DATA_VERSION = 3     # 2: windows of varied performances, cluttered rooms, crops centred on the first frame; 3: file sizes in the manifest
 OBJECT_LABELS: tuple[str, ...] = ("none",) + LABELS
 SPLITS = ("train", "test")
 
@@ -210,10 +213,8 @@ def _to_tensors(records) -> dict:
     )
 
 
-def _atomic_write(path: Path, write):
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    write(tmp)
-    os.replace(tmp, path)
+SPLIT_KEYS = ("root", "rot6d", "joints", "path", "foot_contact", "body_contact", "points", "point_labels", "frame",
+              "action", "object_label", "object_id", "scene_id")      # what _to_tensors writes
 
 
 def _sha256(path: Path) -> str:
@@ -224,13 +225,61 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def is_built(out, config: DatasetConfig | str = "tiny", seed: int = 0) -> bool:
-    """Is there a complete dataset of this config and seed in ``out``?"""
-    cfg = preset(config) if isinstance(config, str) else config
+def _read_manifest(root: Path) -> dict:
+    """``root/manifest.json``, checked for the shape a build writes, or DatasetError naming the file."""
+    path = root / "manifest.json"
+    if not path.exists():
+        raise DatasetError(f"{root} has no manifest.json: not a dataset, or its build did not finish")
     try:
-        man = json.loads((Path(out) / "manifest.json").read_text())
-        return man.get("config_hash") == cfg.hash(seed) and all((Path(out) / f).exists() for f in man["files"])
-    except (OSError, ValueError, KeyError, TypeError):
+        man = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise DatasetError(f"{path} is corrupt ({e})") from None
+    want = dict(version=int, config=dict, seed=int, config_hash=str, clips=dict, files=dict, sizes=dict)
+    if not isinstance(man, dict):
+        raise DatasetError(f"{path} is corrupt: a JSON object was expected, found {type(man).__name__}")
+    if man.get("version") != DATA_VERSION:       # before the other fields: an old build lacks some of them
+        raise DatasetError(f"{root} was built by data version {man.get('version')}, this code reads version "
+                           f"{DATA_VERSION}; rebuild it (`python -m data_synth build --out {root} --force`)")
+    for k, t in want.items():
+        if not isinstance(man.get(k), t):
+            raise DatasetError(f"{path} is corrupt: field {k!r} should be a {t.__name__}, found {man.get(k)!r:.80}")
+    need = {f"{s}.pt" for s in SPLITS} | {"scenes.json"}
+    if set(man["files"]) != need or set(man["sizes"]) != need:
+        raise DatasetError(f"{path} is corrupt: it should list the files {sorted(need)}, lists {sorted(man['files'])}")
+    if not isinstance(man["config"].get("frames"), int):
+        raise DatasetError(f"{path} is corrupt: config.frames should be an integer, found {man['config'].get('frames')!r}")
+    return man
+
+
+def _check_files(root: Path, man: dict, checksums: bool):
+    """Every file of the manifest present, of its recorded size, and (``checksums``) of its recorded SHA-256."""
+    for f, digest in man["files"].items():
+        p = root / f
+        if not p.is_file():
+            raise DatasetError(f"{root} is incomplete: {f} is missing")
+        if p.stat().st_size != man["sizes"][f]:
+            raise DatasetError(f"{p} has {p.stat().st_size} bytes, its manifest says {man['sizes'][f]} "
+                               f"(truncated or replaced); rebuild with `python -m data_synth build --out {root} --force`")
+        if checksums and _sha256(p) != digest:
+            raise DatasetError(f"{p} does not match its checksum in the manifest (corrupt or modified); "
+                               f"rebuild with `python -m data_synth build --out {root} --force`")
+
+
+def is_built(out, config: DatasetConfig | str = "tiny", seed: int = 0) -> bool:
+    """Is there a complete dataset of this config and seed in ``out``, every file matching its checksum?
+
+    Only such a directory is ever reused: a build that stopped part-way has no manifest (the old one is
+    removed before the first file is written), and a file changed since has another checksum.
+    """
+    cfg = preset(config) if isinstance(config, str) else config
+    out = Path(out)
+    try:
+        man = _read_manifest(out)
+        if man["config_hash"] != cfg.hash(seed):
+            return False
+        _check_files(out, man, checksums=True)
+        return True
+    except (DatasetError, OSError):
         return False
 
 
@@ -243,8 +292,7 @@ def build(out: str | os.PathLike, config: DatasetConfig | str = "tiny", seed: in
     """
     cfg = preset(config) if isinstance(config, str) else config
     cfg.validate()
-    if not isinstance(seed, int) or seed < 0:
-        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    seed = check_seed(seed)
     out = Path(out)
     key = cfg.hash(seed)
     if not force and is_built(out, cfg, seed):
@@ -252,6 +300,9 @@ def build(out: str | os.PathLike, config: DatasetConfig | str = "tiny", seed: in
     if out.exists() and not out.is_dir():
         raise DatasetError(f"{out} exists and is not a directory")
     out.mkdir(parents=True, exist_ok=True)
+    # invalidate what is there before writing anything: a build that stops part-way leaves no manifest,
+    # so its files (a mix of the new and the old build's) are never reused
+    (out / "manifest.json").unlink(missing_ok=True)
     t0 = time.perf_counter()
     n_scenes = cfg.train_scenes + cfg.test_scenes
     jobs = [(cfg, seed, i) for i in range(n_scenes)]
@@ -273,19 +324,20 @@ def build(out: str | os.PathLike, config: DatasetConfig | str = "tiny", seed: in
     files = {}
     for split in SPLITS:
         recs = [c for r in results for c in r[1] if (r[0]["id"] < cfg.train_scenes) == (split == "train")]
-        _atomic_write(out / f"{split}.pt", lambda p, recs=recs: torch.save(_to_tensors(recs), p))
+        atomic_write(out / f"{split}.pt", lambda p, recs=recs: torch.save(_to_tensors(recs), p))
         files[f"{split}.pt"] = _sha256(out / f"{split}.pt")
-    _atomic_write(out / "scenes.json", lambda p: p.write_text(json.dumps(scenes)))
+    atomic_write(out / "scenes.json", lambda p: p.write_text(json.dumps(scenes)))
     files["scenes.json"] = _sha256(out / "scenes.json")
+    sizes = {f: (out / f).stat().st_size for f in files}
     build_seconds = time.perf_counter() - t0
-    _atomic_write(out / "build_info.json", lambda p: p.write_text(json.dumps(
+    atomic_write(out / "build_info.json", lambda p: p.write_text(json.dumps(
         dict(build_seconds=round(build_seconds, 3), workers=workers, built_at=time.strftime("%Y-%m-%dT%H:%M:%S")))))
     manifest = dict(version=DATA_VERSION, config=cfg.to_dict(), seed=seed, config_hash=key,
                     clips={s: sum(1 for r in results for _ in r[1] if (r[0]["id"] < cfg.train_scenes) == (s == "train"))
                            for s in SPLITS},
                     actions=list(ACTIONS), object_labels=list(OBJECT_LABELS), point_labels=list(POINT_LABELS),
-                    files=files)
-    _atomic_write(out / "manifest.json", lambda p: p.write_text(json.dumps(manifest, indent=1)))  # written last
+                    files=files, sizes=sizes)
+    atomic_write(out / "manifest.json", lambda p: p.write_text(json.dumps(manifest, indent=1)))  # written last
     return out
 
 
@@ -297,23 +349,8 @@ class SyntheticDataset:
         if not self.root.is_dir():
             raise DatasetError(f"no dataset directory at {self.root}; build one with "
                                f"`python -m data_synth build --out {self.root} --preset tiny`")
-        man_path = self.root / "manifest.json"
-        if not man_path.exists():
-            raise DatasetError(f"{self.root} has no manifest.json: not a dataset, or its build did not finish")
-        try:
-            self.manifest = json.loads(man_path.read_text())
-            files = self.manifest["files"]
-        except (ValueError, KeyError) as e:
-            raise DatasetError(f"{man_path} is corrupt ({e})") from None
-        if self.manifest.get("version") != DATA_VERSION:
-            raise DatasetError(f"{self.root} was built by data version {self.manifest.get('version')}, "
-                               f"this code reads version {DATA_VERSION}; rebuild it")
-        for f, digest in files.items():
-            p = self.root / f
-            if not p.exists():
-                raise DatasetError(f"{self.root} is incomplete: {f} is missing")
-            if verify and _sha256(p) != digest:
-                raise DatasetError(f"{p} does not match its checksum in the manifest (corrupt or modified)")
+        self.manifest = _read_manifest(self.root)
+        _check_files(self.root, self.manifest, checksums=verify)
         self.splits = {}
         for split in SPLITS:
             p = self.root / f"{split}.pt"
@@ -321,12 +358,31 @@ class SyntheticDataset:
                 self.splits[split] = torch.load(p, weights_only=True)
             except Exception as e:  # torch raises many types for a damaged zip
                 raise DatasetError(f"{p} is corrupt and cannot be loaded ({type(e).__name__}: {e})") from None
+            d = self.splits[split]
+            missing = sorted(set(SPLIT_KEYS) - set(d)) if isinstance(d, dict) else sorted(SPLIT_KEYS)
+            n = {len(v) for k, v in d.items() if k in SPLIT_KEYS and isinstance(v, torch.Tensor)} if not missing else set()
+            if missing or len(n) != 1 or n != {self.manifest["clips"].get(split)}:
+                raise DatasetError(f"{p} does not hold a split of this format: missing {missing}, clip counts {sorted(n)}, "
+                                   f"manifest says {self.manifest['clips'].get(split)}")
+        sp = self.root / "scenes.json"
         try:
-            self._scenes = {d["id"]: d for d in json.loads((self.root / "scenes.json").read_text())}
+            scenes = json.loads(sp.read_text())
+            if not isinstance(scenes, list) or not all(isinstance(d, dict) and isinstance(d.get("id"), int)
+                                                       and d.get("split") in SPLITS for d in scenes):
+                raise ValueError("a list of scenes, each with an integer 'id' and a 'split', was expected")
+            self._scenes = {d["id"]: d for d in scenes}
         except ValueError as e:
-            raise DatasetError(f"{self.root / 'scenes.json'} is corrupt ({e})") from None
-        self.build_info = json.loads((self.root / "build_info.json").read_text()) \
-            if (self.root / "build_info.json").exists() else {}
+            raise DatasetError(f"{sp} is corrupt ({e})") from None
+        self.build_info = {}                # timing only: a damaged one is ignored, with a warning
+        bp = self.root / "build_info.json"
+        if bp.exists():
+            try:
+                self.build_info = json.loads(bp.read_text())
+                if not isinstance(self.build_info, dict):
+                    raise ValueError(f"a JSON object was expected, found {type(self.build_info).__name__}")
+            except ValueError as e:
+                warnings.warn(f"{bp} is unreadable ({e}); build timings unknown")
+                self.build_info = {}
         self._scene_cache = {}
 
     train = property(lambda self: self.splits["train"])

@@ -71,10 +71,21 @@ class OccupancyGrid:
                 return f"({x:.2f}, {y:.2f}) is inside or within {self.clearance} m of {o.label} #{o.id}"
         return f"({x:.2f}, {y:.2f}) is within {self.clearance} m of a wall"
 
-    def random_free_point(self, rng: np.random.Generator, margin: float = 0.0) -> np.ndarray:
-        free = np.argwhere(self.dist >= self.clearance + margin)
+    def random_free_point(self, rng: np.random.Generator, margin: float = 0.0, reachable_from=None) -> np.ndarray:
+        """A random point of a free cell; with ``reachable_from`` (xy), only of cells a route from there
+        reaches (furniture can cut a cluttered room into parts)."""
+        ok = self.dist >= self.clearance + margin
+        if reachable_from is not None:
+            from scipy.sparse.csgraph import dijkstra
+
+            s = self.cell(np.asarray(reachable_from, float))
+            if not self.is_free(np.asarray(reachable_from, float)):
+                raise PathError(f"reachable_from {self.explain(np.asarray(reachable_from, float))}")
+            ok &= np.isfinite(dijkstra(self._graph(), indices=s[0] * self.ny + s[1])).reshape(ok.shape)
+        free = np.argwhere(ok)
         if len(free) == 0:
-            raise PathError(f"scene {self.scene.id} has no free cell with clearance {self.clearance + margin} m")
+            raise PathError(f"scene {self.scene.id} has no free cell with clearance {self.clearance + margin} m"
+                            + ("" if reachable_from is None else f" reachable from {tuple(np.round(reachable_from, 2))}"))
         ij = free[rng.integers(len(free))]
         return self.center(ij) + rng.uniform(-0.5, 0.5, 2) * self.res * 0.5
 

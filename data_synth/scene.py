@@ -9,12 +9,14 @@ cannot be furnished after several tries raises :class:`RoomTooSmallError`.
 """
 from __future__ import annotations
 
+import numbers
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
 import torch
 import trimesh
 
+from .checks import check_seed
 from .furniture import AFFORDANCES, AGAINST_WALL, LABELS, Item, Surface, make_item
 from .sdf import box_sdf, union_sdf
 
@@ -57,6 +59,28 @@ class SceneConfig:
                 raise ValueError(f"unknown furniture label {label!r}; the catalogue has {', '.join(LABELS)}")
             if not (0 <= lo <= hi):
                 raise ValueError(f"furniture count for {label!r} must satisfy 0 <= min <= max, got ({lo}, {hi})")
+        for req in self.require:
+            alts = req if isinstance(req, tuple) else (req,)
+            for r in alts:
+                if r not in LABELS:
+                    raise ValueError(f"SceneConfig.require names an unknown label {r!r}; the catalogue has {', '.join(LABELS)}")
+            if not any(self.furniture.get(r, (0, 0))[1] >= 1 for r in alts):
+                raise ValueError(f"SceneConfig.require asks for {' or '.join(alts)}, but SceneConfig.furniture allows "
+                                 f"none of them")
+
+
+def _points(points) -> torch.Tensor:
+    """World points ``(..., 3)`` as float32, finite, or a ValueError saying what is wrong."""
+    try:
+        pts = torch.as_tensor(points, dtype=torch.float32)
+    except (TypeError, ValueError, RuntimeError) as e:
+        raise ValueError(f"points must be an array of numbers ({e})") from None
+    if pts.shape[-1:] != (3,):
+        raise ValueError(f"points must end in 3 coordinates, got shape {tuple(pts.shape)}")
+    if not torch.isfinite(pts).all():
+        raise ValueError(f"points contain NaN or inf values ({int((~torch.isfinite(pts)).any(-1).sum())} of "
+                         f"{pts[..., 0].numel()} points)")
+    return pts
 
 
 @dataclass
@@ -138,9 +162,7 @@ class Scene:
 
         ``object_ids`` restricts it to some items (e.g. the target of an interaction).
         """
-        pts = torch.as_tensor(points, dtype=torch.float32)
-        if pts.shape[-1:] != (3,):
-            raise ValueError(f"points must end in 3 coordinates, got shape {tuple(pts.shape)}")
+        pts = _points(points)
         c, h, y, _ = self.box_arrays(object_ids)
         return union_sdf(box_sdf(pts, c, h, y))
 
@@ -150,7 +172,7 @@ class Scene:
         Same answer as ``sdf(points) < 0``, faster: boxes that cannot contain any
         of the points (outside their bounding box) are skipped.
         """
-        pts = torch.as_tensor(points, dtype=torch.float32)
+        pts = _points(points)
         c, h, y, _ = self.box_arrays()
         if len(c) == 0:
             return torch.zeros(pts.shape[:-1], dtype=torch.bool)
@@ -166,9 +188,7 @@ class Scene:
         """``(...)`` bool: is each point ``(..., 3)`` inside furniture or beyond a wall (outside the
         room's rectangle)? What a body must not enter: the non-collision metric counts both, since
         a motion that leaves the room walks through a wall. The floor is not counted (feet rest on it)."""
-        pts = torch.as_tensor(points, dtype=torch.float32)
-        if pts.shape[-1:] != (3,):
-            raise ValueError(f"points must end in 3 coordinates, got shape {tuple(pts.shape)}")
+        pts = _points(points)
         beyond = (pts[..., 0] < 0) | (pts[..., 0] > self.size[0]) | (pts[..., 1] < 0) | (pts[..., 1] > self.size[1])
         return beyond | self.inside(pts)
 
@@ -338,6 +358,9 @@ def generate_scene(scene_id: int, seed: int, config: SceneConfig | None = None, 
     """
     cfg = config or SceneConfig()
     cfg.validate()
+    seed = check_seed(seed)
+    if isinstance(scene_id, bool) or not isinstance(scene_id, numbers.Integral) or scene_id < 0:
+        raise ValueError(f"scene_id must be a non-negative integer, got {scene_id!r}")
     if size is not None:
         if len(size) != 2 or not all(np.isfinite(s) and s > 0 for s in size):
             raise ValueError(f"room size must be two positive numbers in metres, got {size}")

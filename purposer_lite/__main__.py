@@ -2,6 +2,8 @@
 import argparse
 import sys
 
+from data_synth.checks import seed_arg
+
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m purposer_lite", description="purposer-lite: the main job")
@@ -9,19 +11,17 @@ def main(argv=None) -> int:
     d = sub.add_parser("demo", help="generate a long-term motion in a test room; write HTML, GIF and metrics")
     d.add_argument("--out", required=True, help="output directory")
     d.add_argument("--commands", default=None, help='comma-separated ACTION:OBJECT, e.g. "sit:chair,lie:bed"')
-    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--seed", type=seed_arg, default=0)
     d.add_argument("--scene", type=int, default=None, help="test room id (default: one that has the objects)")
     d.add_argument("--quiet", action="store_true")
     a = p.parse_args(argv)
-    if a.seed < 0:
-        p.error(f"--seed must be >= 0, got {a.seed}")
     from data_synth.dataset import DatasetError
 
     from .checkpoint import CheckpointError
     from .demo import DEFAULT_COMMANDS, run_demo
     from .long_term import CommandError
     try:
-        res = run_demo(a.out, a.commands or DEFAULT_COMMANDS, a.seed, a.scene, progress=not a.quiet,
+        res = run_demo(a.out, DEFAULT_COMMANDS if a.commands is None else a.commands, a.seed, a.scene, progress=not a.quiet,
                        log=(lambda *_: None) if a.quiet else print)
     except (CommandError, DatasetError, CheckpointError, ValueError, KeyError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)

@@ -20,7 +20,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .features import FEATURE_DIM, Normalizer, check_motion, features_to_motion, motion_to_features
+from data_synth.checks import check_motion, check_sizes
+
+from .features import FEATURE_DIM, Normalizer, features_to_motion, motion_to_features
 from .quantizer import ProductQuantizer
 
 
@@ -33,6 +35,13 @@ class VQConfig:
     code_dim: int = 8        # D numbers per book and step
     downsample: int = 2      # f = T / T' (the paper uses 2, Sec. 3.5)
     beta: float = 0.25       # weight of the commitment term (VQ-VAE's value)
+
+    def __post_init__(self):
+        check_sizes("VQConfig", 1, width=self.width, groups=self.groups, code_dim=self.code_dim, downsample=self.downsample)
+        check_sizes("VQConfig", 0, blocks=self.blocks)
+        check_sizes("VQConfig", 2, codes=self.codes)
+        if not (isinstance(self.beta, (int, float)) and self.beta >= 0 and self.beta == self.beta):
+            raise ValueError(f"VQConfig.beta must be a number >= 0, got {self.beta!r}")
 
     @classmethod
     def tiny(cls) -> "VQConfig":
@@ -111,7 +120,7 @@ class MotionVQ(nn.Module):
     # --- features ---------------------------------------------------------------------------
     def features(self, root, rot6d):
         """Normalised features ``(B, T, F)`` of a motion, with input checks."""
-        check_motion(root, rot6d)
+        root, rot6d = check_motion(root, rot6d, batched=True)
         f = self.cfg.downsample
         if root.shape[1] < f or root.shape[1] % f:
             raise ValueError(f"clips must have a multiple of {f} frames (one latent step = {f} frames), "
@@ -142,8 +151,11 @@ class MotionVQ(nn.Module):
 
     def decode_features(self, idx) -> torch.Tensor:
         """Indices ``(B, T', G)`` -> normalised features ``(B, T' f, F)``."""
-        if idx.dim() != 3:
-            raise ValueError(f"indices must be (B, T', G), got {tuple(idx.shape)}")
+        idx = torch.as_tensor(idx)
+        if idx.dim() != 3 or idx.shape[-1] != self.cfg.groups or 0 in idx.shape:
+            raise ValueError(f"indices must be (B, T', {self.cfg.groups}) with B, T' >= 1, got {tuple(idx.shape)}")
+        if idx.is_floating_point() or idx.is_complex() or idx.dtype == torch.bool:
+            raise ValueError(f"indices must be integers, got {idx.dtype}")
         return self.decoder(self.quantizer.lookup(idx))
 
     @torch.no_grad()

@@ -14,6 +14,8 @@ from dataclasses import replace
 
 import torch
 
+from data_synth.checks import positive_int, seed_arg
+
 
 def bench_vq(args) -> dict:
     from data_synth.dataset import load
@@ -178,24 +180,24 @@ def main(argv=None) -> int:
     sub = p.add_subparsers(dest="cmd", required=True)
     v = sub.add_parser("vq", help="train the motion auto-encoder with a fixed seed and budget, evaluate on test scenes")
     v.add_argument("--data", required=True, help="dataset directory (python -m data_synth build --out DIR)")
-    v.add_argument("--steps", type=int, default=None, help="training steps (default: the VQTrainConfig budget)")
-    v.add_argument("--seed", type=int, default=0)
+    v.add_argument("--steps", type=positive_int, default=None, help="training steps (default: the VQTrainConfig budget)")
+    v.add_argument("--seed", type=seed_arg, default=0)
     v.add_argument("--json", action="store_true", help="print one JSON object")
     gp = sub.add_parser("gpt", help="train the locomotion and interaction GPTs (fixed seed and budget), evaluate on test scenes")
     gp.add_argument("--data", required=True, help="dataset directory")
-    gp.add_argument("--steps", type=int, default=None, help="training steps per configuration")
-    gp.add_argument("--seed", type=int, default=0)
+    gp.add_argument("--steps", type=positive_int, default=None, help="training steps per configuration")
+    gp.add_argument("--seed", type=seed_arg, default=0)
     gp.add_argument("--json", action="store_true")
     sp = sub.add_parser("sample", help="time K samples of 64 frames with and without the KV cache")
-    sp.add_argument("--k", type=int, default=20)
-    sp.add_argument("--repeats", type=int, default=5)
-    sp.add_argument("--seed", type=int, default=0)
+    sp.add_argument("--k", type=positive_int, default=20)
+    sp.add_argument("--repeats", type=positive_int, default=5)
+    sp.add_argument("--seed", type=seed_arg, default=0)
     sp.add_argument("--json", action="store_true")
     lp = sub.add_parser("long", help="long-term chains in test rooms: per-segment path and target errors")
     lp.add_argument("--data", default=None, help="dataset directory (default: the tiny preset, built if missing)")
-    lp.add_argument("--lists", type=int, default=6, help="command lists to run (cycling through a fixed set)")
-    lp.add_argument("--candidates", type=int, default=4, help="samples per clip, the best one is kept (LongTermConfig)")
-    lp.add_argument("--seed", type=int, default=0)
+    lp.add_argument("--lists", type=positive_int, default=6, help="command lists to run (cycling through a fixed set)")
+    lp.add_argument("--candidates", type=positive_int, default=4, help="samples per clip, the best one is kept (LongTermConfig)")
+    lp.add_argument("--seed", type=seed_arg, default=0)
     lp.add_argument("--json", action="store_true")
     a = p.parse_args(argv)
     if a.cmd == "long" and (a.lists < 1 or a.candidates < 1):

@@ -11,11 +11,12 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from contextlib import contextmanager
 from pathlib import Path
 
 import torch
+
+from data_synth.files import atomic_write
 
 FORMAT = 1
 # Part of every cache key: raise it when a change to the training code changes the weights that the
@@ -29,13 +30,9 @@ class CheckpointError(RuntimeError):
 
 def save_checkpoint(path, kind: str, config: dict, model: torch.nn.Module, meta: dict | None = None) -> Path:
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     blob = {"kind": kind, "format": FORMAT, "config": dict(config),
             "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()}, "meta": dict(meta or {})}
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    torch.save(blob, tmp)
-    os.replace(tmp, path)     # atomic: a reader sees the old file or the new one, never half of one
-    return path
+    return atomic_write(path, lambda p: torch.save(blob, p))  # a reader sees the old file or the new one
 
 
 def load_checkpoint(path, kind: str, config: dict | None = None) -> dict:
@@ -72,6 +69,17 @@ def config_key(*parts) -> str:
     """A short stable hash of JSON-able parts (configs, data hashes, training settings) and
     ``WEIGHTS_VERSION``."""
     return hashlib.sha256(json.dumps([WEIGHTS_VERSION, *parts], sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def model_digest(model: torch.nn.Module) -> str:
+    """A short SHA-256 of a model's weights (names, shapes, dtypes and values): a key for what was
+    trained on top of it, the same wherever its file lies and different for any other weights."""
+    h = hashlib.sha256()
+    for k, v in sorted(model.state_dict().items()):
+        v = v.detach().cpu().contiguous()
+        h.update(f"{k}:{tuple(v.shape)}:{v.dtype};".encode())
+        h.update(v.view(torch.uint8).numpy().tobytes() if v.numel() else b"")
+    return h.hexdigest()[:16]
 
 
 @contextmanager

@@ -33,6 +33,7 @@ from data_synth.scene import POINT_LABELS
 from data_synth.skeleton import NUM_JOINTS
 
 TARGET_DIM = NUM_JOINTS * 3
+COORDINATES = ("points", "path", "target", "goal")       # in metres; the other fields are labels, indices, a mask
 
 
 @dataclass
@@ -47,7 +48,11 @@ class Conditions:
     target_codes: torch.Tensor | None = None  # (B, T', G) int, the target pose as indices
 
     def to(self, device):
-        return Conditions(**{f.name: (None if getattr(self, f.name) is None else getattr(self, f.name).to(device))
+        """On ``device``; coordinates as float32 (the models' dtype: float64 or integer input is accepted)."""
+        def move(name, v):
+            v = torch.as_tensor(v).to(device)
+            return v.float() if name in COORDINATES and v.dtype != torch.bool else v
+        return Conditions(**{f.name: (None if getattr(self, f.name) is None else move(f.name, getattr(self, f.name)))
                              for f in fields(self)})
 
     def index(self, idx):
@@ -59,6 +64,26 @@ class Conditions:
         return Conditions(**{f.name: (None if getattr(self, f.name) is None
                                       else getattr(self, f.name).repeat_interleave(k, dim=0)) for f in fields(self)})
 
+    def check_types(self) -> None:
+        """Every given field a tensor with a batch dimension, of a usable dtype (a ValueError naming it)."""
+        ints = ("point_labels", "action", "target_codes")
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if v is None:
+                continue
+            if not isinstance(v, torch.Tensor):
+                raise ValueError(f"Conditions.{f.name} must be a torch.Tensor, got {type(v).__name__}")
+            if v.dim() == 0:
+                raise ValueError(f"Conditions.{f.name} must have a batch dimension, got a scalar")
+            if v.is_complex():
+                raise ValueError(f"Conditions.{f.name} must hold real numbers, got {v.dtype}")
+            if f.name in ints and (v.is_floating_point() or v.dtype == torch.bool):
+                raise ValueError(f"Conditions.{f.name} must hold integer labels or indices, got {v.dtype}")
+            if f.name == "target_mask" and v.dtype != torch.bool:
+                raise ValueError(f"Conditions.target_mask must be a bool tensor, got {v.dtype}")
+            if f.name not in ints and f.name != "target_mask" and v.dtype == torch.bool:
+                raise ValueError(f"Conditions.{f.name} must hold numbers, got {v.dtype}")
+
     def batch_size(self):
         for f in fields(self):
             v = getattr(self, f.name)
@@ -68,7 +93,10 @@ class Conditions:
 
     def validate(self, steps: int, room_radius: float = 20.0) -> None:
         """Clear errors for malformed context (shapes, NaN, unknown labels, absurd coordinates)."""
+        self.check_types()
         B = self.batch_size()
+        if B == 0:
+            raise ValueError("the conditions hold an empty batch (B = 0): give at least one clip")
 
         def need(name, shape, x):
             if x is None:
@@ -81,6 +109,8 @@ class Conditions:
         if self.points is not None:
             if self.points.dim() != 3 or self.points.shape[-1] != 3:
                 raise ValueError(f"points must be (B, N, 3), got {tuple(self.points.shape)}")
+            if self.points.shape[1] == 0:
+                raise ValueError("points must hold at least one scene point per clip, got N = 0")
             need("points", (B, self.points.shape[1], 3), self.points)
             need("point_labels", (B, self.points.shape[1]), self.point_labels)
             if self.point_labels is not None and (self.point_labels.min() < 0 or self.point_labels.max() >= len(POINT_LABELS)):
@@ -98,6 +128,10 @@ class Conditions:
         if (self.target is None) != (self.target_mask is None):
             raise ValueError("target and target_mask go together")
         need("goal", (B, 2), self.goal)
+        for name, x in (("goal", self.goal), ("target", self.target)):
+            if x is not None and x.numel() and x.abs().max() > room_radius:
+                raise ValueError(f"{name} is {float(x.abs().max()):.1f} m from the clip origin, beyond {room_radius} m: "
+                                 f"outside any room")
         if self.target_codes is not None:
             tc = self.target_codes
             if tc.dim() != 3 or tuple(tc.shape[:2]) != (B, steps):

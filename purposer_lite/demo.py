@@ -16,6 +16,8 @@ import torch
 
 from data_synth.actions import generate_clip
 from data_synth.dataset import load_or_build
+from data_synth.checks import check_seed
+from data_synth.files import atomic_write_text, check_writable
 from data_synth.navigation import OccupancyGrid
 from data_synth.stats import body_surface_from_motion
 
@@ -102,10 +104,15 @@ def motion_report(ds, scene, motion) -> dict:
 def run_demo(out, commands=DEFAULT_COMMANDS, seed: int = 0, scene_id=None, progress=True, log=print) -> dict:
     t0 = time.perf_counter()
     cmds = check_names(parse_commands(commands))
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    seed = check_seed(seed)
+    out = check_writable(out)                 # before minutes of training, not after
     log("[1/5] dataset")
     ds = load_or_build("tiny", progress=progress)
+    if scene_id is not None and int(scene_id) not in ds.scene_ids("test"):
+        t = ds.scene_ids("test")
+        rooms = f"{t[0]}-{t[-1]}" if t == list(range(t[0], t[-1] + 1)) else str(t)
+        raise ValueError(f"--scene {scene_id} is not a test room (the models were trained on the others); "
+                         f"test rooms are {rooms}")
     scene = ds.scene(int(scene_id)) if scene_id is not None else pick_scene(ds, cmds, seed)
     resolve(scene, cmds)
     log("[2/5] models (trained once, then reused from the cache)")
@@ -123,7 +130,5 @@ def run_demo(out, commands=DEFAULT_COMMANDS, seed: int = 0, scene_id=None, progr
                 title=f"purposer-lite: {commands} in room {scene.id}")
     export_gif(out / "motion.gif", scene, motion.root, motion.rot6d, every=4, paths=paths, title=commands)
     res["total_seconds"] = round(time.perf_counter() - t0, 1)
-    tmp = out / "metrics.json.tmp"
-    tmp.write_text(json.dumps(res, indent=1))
-    tmp.replace(out / "metrics.json")
+    atomic_write_text(out / "metrics.json", json.dumps(res, indent=1))
     return res

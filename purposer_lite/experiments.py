@@ -27,6 +27,8 @@ import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from data_synth.checks import seed_arg
+from data_synth.files import atomic_write, atomic_write_text, check_writable
 
 from .gpt import GPTConfig
 
@@ -233,23 +235,19 @@ def _fmt(v):
 
 def write_table(rows: list[dict], out: Path, name: str, md_columns: list[tuple[str, str]], title: str) -> tuple[Path, Path]:
     """``rows`` to ``out/name.csv`` (every field) and ``out/name.md`` (chosen columns), atomically."""
-    import os
-
-    out.mkdir(parents=True, exist_ok=True)
     csv_path, md_path = out / f"{name}.csv", out / f"{name}.md"
-    tmp = csv_path.with_suffix(".csv.tmp")
-    with open(tmp, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    os.replace(tmp, csv_path)
+
+    def write_csv(p):
+        with open(p, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(rows[0]))
+            w.writeheader()
+            w.writerows(rows)
+    atomic_write(csv_path, write_csv)
     lines = [f"# {title}", "", "| " + " | ".join(h for _, h in md_columns) + " |",
              "|" + "---|" * len(md_columns)]
     for r in rows:
         lines.append("| " + " | ".join(_fmt(r[k]) for k, _ in md_columns) + " |")
-    tmp = md_path.with_suffix(".md.tmp")
-    tmp.write_text("\n".join(lines) + "\n")
-    os.replace(tmp, md_path)
+    atomic_write_text(md_path, "\n".join(lines) + "\n")
     return csv_path, md_path
 
 
@@ -274,7 +272,7 @@ def main(argv=None) -> int:
     p.add_argument("--data", default=None, help="dataset directory (default: the tiny preset, built if missing)")
     p.add_argument("--budget", default="full", choices=sorted(BUDGETS),
                    help="full: 1,800 GPT steps per row, every test clip; small: 400 steps, 200 clips; tiny: a smoke test")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed_arg, default=0)
     p.add_argument("--retrain", action="store_true", help="train every model anew instead of reading the cache")
     p.add_argument("--json", action="store_true", help="print the rows as one JSON object")
     a = p.parse_args(argv)
@@ -283,6 +281,7 @@ def main(argv=None) -> int:
     from .checkpoint import CheckpointError
     t0 = time.perf_counter()
     try:
+        check_writable(a.out)                 # before the training, not after
         ds = load(a.data) if a.data else load_or_build("tiny", progress=not a.json)
         budget = BUDGETS[a.budget]
         if a.table == "table1":

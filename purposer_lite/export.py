@@ -8,6 +8,7 @@ JavaScript, and the page makes no network request.
 from __future__ import annotations
 
 import base64
+import html
 import json
 import re
 import zipfile
@@ -17,6 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from data_synth.body_surface import CAPSULES
+from data_synth.checks import check_motion
+from data_synth.files import atomic_write_text
 from data_synth.rotations import _matrix_to_quat
 from data_synth.skeleton import JOINT_INDEX
 from data_synth.viewer import COLORS, capsule_mesh, pose_motion
@@ -47,6 +50,9 @@ def _capsule_meshes():
 
 
 def motion_payload(scene, root, rot6d, paths=(), ghosts=(), fps: int = 30, title: str = "purposer-lite") -> dict:
+    root, rot6d = check_motion(root, rot6d)
+    if not isinstance(fps, int) or fps <= 0:
+        raise ValueError(f"fps must be a positive integer, got {fps!r}")
     joints, grot = pose_motion(root, rot6d)
     quat = _matrix_to_quat(grot)                                    # (T, J, 4) as (w, x, y, z)
     meshes = []
@@ -115,16 +121,12 @@ show(0); requestAnimationFrame(loop);
 
 def export_html(path, scene, root, rot6d, paths=(), ghosts=(), title="purposer-lite", fps: int = 30) -> Path:
     """Write a self-contained HTML page that plays the motion in its room (works offline)."""
-    data = motion_payload(scene, root, rot6d, paths, ghosts, fps, title)
-    safe_title = re.sub(r"[<>&\"]", "", title)
-    page = (_PAGE.replace("__THREE__", three_js_source()).replace("__DATA__", json.dumps(data))
-            .replace("__TITLE__", safe_title))
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(page, encoding="utf-8")
-    tmp.replace(path)
-    return path
+    data = motion_payload(scene, root, rot6d, paths, ghosts, fps, str(title))
+    # inside <script>, JSON must not contain "</": escape <, > and & as JSON's own \u escapes (same value)
+    blob = json.dumps(data).replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")
+    fill = {"__THREE__": three_js_source(), "__DATA__": blob, "__TITLE__": html.escape(str(title))}
+    page = re.sub("|".join(fill), lambda m: fill[m.group(0)], _PAGE)      # one pass: no value is read as a placeholder
+    return atomic_write_text(path, page)
 
 
 def export_gif(path, scene, root, rot6d, every: int = 4, fps: int = 30, paths=(), title: str = "") -> Path:
@@ -138,6 +140,7 @@ def export_gif(path, scene, root, rot6d, every: int = 4, fps: int = 30, paths=()
     from data_synth.render import draw_scene
     from data_synth.skeleton import PARENTS
 
+    root, rot6d = check_motion(root, rot6d)
     joints, _ = pose_motion(root, rot6d)
     J = joints.numpy()
     fig = plt.figure(figsize=(6, 5))

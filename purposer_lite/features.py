@@ -18,27 +18,16 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from data_synth.checks import check_motion
 from data_synth.rotations import rot6d_to_matrix
 from data_synth.skeleton import NUM_JOINTS, forward_kinematics
 
 FEATURE_DIM = 3 + 6 * NUM_JOINTS
 
 
-def check_motion(root: torch.Tensor, rot6d: torch.Tensor) -> None:
-    """Raise a clear ValueError for wrong shapes or non-finite values."""
-    if root.dim() != 3 or root.shape[-1] != 3:
-        raise ValueError(f"root translation must be (B, T, 3), got {tuple(root.shape)}")
-    if rot6d.dim() != 4 or rot6d.shape[-2:] != (NUM_JOINTS, 6) or rot6d.shape[:2] != root.shape[:2]:
-        raise ValueError(f"rotations must be (B, T, {NUM_JOINTS}, 6) matching root {tuple(root.shape)}, "
-                         f"got {tuple(rot6d.shape)}")
-    for name, x in (("root translation", root), ("rotations", rot6d)):
-        if not torch.isfinite(x).all():
-            raise ValueError(f"{name} contain NaN or inf values")
-
-
 def motion_to_features(root: torch.Tensor, rot6d: torch.Tensor) -> torch.Tensor:
     """``(B, T, 3), (B, T, J, 6) -> (B, T, F)`` raw (unnormalised) features."""
-    check_motion(root, rot6d)
+    root, rot6d = check_motion(root, rot6d, batched=True)
     vel = torch.zeros_like(root[..., :2])
     vel[:, 1:] = root[:, 1:, :2] - root[:, :-1, :2]                 # (B, T, 2)
     return torch.cat([vel, root[..., 2:], rot6d.flatten(-2)], dim=-1)

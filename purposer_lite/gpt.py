@@ -47,6 +47,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from data_synth.actions import ACTIONS
+from data_synth.checks import check_sizes
 from data_synth.skeleton import JOINT_INDEX
 
 from .conditioning import TARGET_DIM, Conditions, PointNet
@@ -78,6 +79,11 @@ class GPTConfig:
     odometry: bool = False      # tell each step where the past tokens have taken the body (our addition)
 
     def __post_init__(self):
+        check_sizes("GPTConfig", 1, groups=self.groups, steps=self.steps, n_layer=self.n_layer, n_head=self.n_head,
+                    n_embd=self.n_embd, point_width=self.point_width)
+        check_sizes("GPTConfig", 2, codes=self.codes)
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"GPTConfig.dropout must be in [0, 1), got {self.dropout!r}")
         for k, allowed in MODES.items():
             if getattr(self, k) not in allowed:
                 raise ValueError(f"GPTConfig.{k} must be one of {allowed}, got {getattr(self, k)!r}")

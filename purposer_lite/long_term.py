@@ -30,6 +30,7 @@ import numpy as np
 import torch
 
 from data_synth.actions import ACTIONS
+from data_synth.checks import check_motion, check_seed
 from data_synth.dataset import DatasetConfig, clip_to_world, scene_crop, world_to_clip
 from data_synth.furniture import AFFORDANCES, LABELS
 from data_synth.navigation import OccupancyGrid, PathError, resample_path
@@ -101,8 +102,13 @@ def heading(rot6d_root: torch.Tensor) -> torch.Tensor:
 # --- commands -----------------------------------------------------------------------------------
 
 
+MAX_COMMANDS = 20          # a long motion of ~2 minutes; more is a typo or a script gone wrong
+
+
 def parse_commands(text: str) -> list:
     """``"sit:chair,lie:bed"`` -> ``[("sit", "chair"), ("lie", "bed")]`` (``walk:table`` walks up to it)."""
+    if not isinstance(text, str):
+        raise CommandError(f"commands must be a string like \"sit:chair,lie:bed\", got {type(text).__name__}")
     out = []
     for part in [p.strip() for p in text.split(",") if p.strip()]:
         if ":" not in part:
@@ -111,6 +117,9 @@ def parse_commands(text: str) -> list:
         out.append((a, o))
     if not out:
         raise CommandError("no commands given (e.g. --commands \"sit:chair,lie:bed\")")
+    if len(out) > MAX_COMMANDS:
+        raise CommandError(f"{len(out)} commands given, at most {MAX_COMMANDS} per motion (each takes seconds to "
+                           f"generate); split the list")
     return out
 
 
@@ -331,11 +340,11 @@ def generate_long_term(scene, commands, vq, loco, inter, targets, start, config:
     """Carry out ``commands`` (``[(action, label)]``) in ``scene`` from ``start``, an initial motion
     ``(root (T0, 3), rot6d (T0, J, 6))`` of at least 2 frames in room coordinates."""
     resolve(scene, commands)
-    if start is None or len(start[0]) < 2:
-        raise ValueError("a start motion of at least 2 frames is needed (e.g. demo.start_motion(scene, seed))")
-    root, rot6d = torch.as_tensor(start[0], dtype=torch.float32), torch.as_tensor(start[1], dtype=torch.float32)
-    if not (torch.isfinite(root).all() and torch.isfinite(rot6d).all()):
-        raise ValueError("the start motion contains NaN or inf values")
+    seed = check_seed(seed)
+    if start is None or not isinstance(start, (tuple, list)) or len(start) != 2 or len(start[0]) < 2:
+        raise ValueError("start must be a motion (root, rot6d) of at least 2 frames (e.g. demo.start_motion(scene, seed))")
+    root, rot6d = check_motion(torch.as_tensor(start[0], dtype=torch.float32),
+                               torch.as_tensor(start[1], dtype=torch.float32), "the start motion")
     if not bool(scene.contains_xy(root[-1, :2].numpy())):
         raise ValueError(f"the start motion ends at ({float(root[-1, 0]):.2f}, {float(root[-1, 1]):.2f}), outside room "
                          f"{scene.id} [0, {scene.size[0]:.2f}] x [0, {scene.size[1]:.2f}]")

@@ -27,7 +27,6 @@ from data_synth.rotations import matrix_to_rot6d, rot6d_to_matrix
 from data_synth.skeleton import forward_kinematics
 from data_synth.stats import FOOT_JOINTS
 
-from .features import check_motion
 
 
 @dataclass(frozen=True)
@@ -103,7 +102,7 @@ def optimise(ds, split: str, clip_ids, root: torch.Tensor, rot6d: torch.Tensor,
     """Refine motions ``root (B, T, 3)``, ``rot6d (B, T, J, 6)``, motion b belonging to clip
     ``clip_ids[b]`` of ``ds.splits[split]`` (its room, frame and target object). Returns
     ``(root, rot6d, info)`` with the loss terms before and after."""
-    check_motion(root, rot6d)
+    root, rot6d = check_motion(root, rot6d, batched=True)
     clip_ids = [int(i) for i in clip_ids]
     if len(clip_ids) != len(root):
         raise ValueError(f"{len(root)} motions but {len(clip_ids)} clip ids")

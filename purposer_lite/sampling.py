@@ -3,7 +3,11 @@ past-motion conditioning (Eq. 5), with or without the KV cache.
 """
 from __future__ import annotations
 
+import math
+
 import torch
+
+from data_synth.checks import check_seed
 
 from .conditioning import Conditions
 from .gpt import PurposerGPT
@@ -11,9 +15,10 @@ from .gpt import PurposerGPT
 
 def _pick(logits, temperature: float, top_k: int | None, generator=None):
     """logits ``(B, G, K)`` -> indices ``(B, G)``."""
-    if temperature <= 0:
+    if temperature < 1e-6:          # 0 is greedy; below float32's reach the limit of sampling is greedy too
         return logits.argmax(-1)
-    logits = logits / temperature
+    # shifted so the largest is 0 before dividing: a tiny temperature sends the others to -inf, never to nan
+    logits = (logits - logits.amax(-1, keepdim=True)) / temperature
     if top_k is not None and top_k < logits.shape[-1]:
         kth = logits.topk(top_k, dim=-1).values[..., -1:]
         logits = logits.masked_fill(logits < kth, float("-inf"))
@@ -38,16 +43,25 @@ def sample(model: PurposerGPT, cond: Conditions | None = None, k: int = 1, steps
     """
     if not isinstance(k, int) or k < 1:
         raise ValueError(f"the number of samples k must be a positive integer, got {k!r}")
-    if temperature < 0:
-        raise ValueError(f"temperature must be >= 0, got {temperature}")
-    if top_k is not None and top_k < 1:
-        raise ValueError(f"top_k must be >= 1, got {top_k}")
+    if not isinstance(temperature, (int, float)) or not math.isfinite(temperature) or temperature < 0:
+        raise ValueError(f"temperature must be a finite number >= 0, got {temperature!r}")
+    if top_k is not None and (isinstance(top_k, bool) or not isinstance(top_k, int) or top_k < 1):
+        raise ValueError(f"top_k must be an integer >= 1, got {top_k!r}")
+    if seed is not None:
+        seed = check_seed(seed)
+    steps = model.cfg.steps if steps is None else steps
+    if isinstance(steps, bool) or not isinstance(steps, int) or not 1 <= steps <= model.cfg.steps:
+        raise ValueError(f"steps must be an integer in [1, {model.cfg.steps}] (the model's positional table), got {steps!r}")
+    if batch is not None and (isinstance(batch, bool) or not isinstance(batch, int) or batch < 1):
+        raise ValueError(f"batch must be a positive integer, got {batch!r}")
     model.eval()
     device = next(model.parameters()).device
-    steps = steps or model.cfg.steps
     cond = cond or Conditions()
+    cond.check_types()
     B = cond.batch_size() or (observed.shape[0] if observed is not None else batch or 1)
     if observed is not None:
+        if observed.is_floating_point() or observed.dtype == torch.bool:
+            raise ValueError(f"observed must hold integer indices, got {observed.dtype}")
         if observed.dim() != 3 or observed.shape[0] != B or observed.shape[2] != model.cfg.groups:
             raise ValueError(f"observed indices must be ({B}, t0, {model.cfg.groups}), got {tuple(observed.shape)}")
         if observed.shape[1] >= steps:

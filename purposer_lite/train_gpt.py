@@ -9,7 +9,8 @@ import torch
 from tqdm.auto import tqdm
 
 from .autoencoder import MotionVQ
-from .checkpoint import CheckpointError, cache_dir, config_key, load_checkpoint, load_state, reproducible, save_checkpoint
+from .checkpoint import (CheckpointError, cache_dir, config_key, load_checkpoint, load_state, model_digest, reproducible,
+                         save_checkpoint)
 from .conditioning import TargetSteps, conditions_from_split
 from .gpt import GPTConfig, PurposerGPT, fit_odometry
 from .train_vq import default_device, one_cycle
@@ -114,9 +115,13 @@ def pretrained_gpt(ds, vq: MotionVQ, vq_path: str, cfg: GPTConfig, train: GPTTra
                    idx: torch.Tensor | None = None, device=None, on_step=None, progress: bool = True,
                    retrain: bool = False, desc: str = "GPT"):
     """A GPT trained on ``ds`` (indices from ``vq``), from the cache when one was trained before."""
+    if vq_path is None or not Path(vq_path).is_file():
+        raise CheckpointError(f"vq_path {vq_path} is not a file: pass the checkpoint the auto-encoder was loaded from "
+                              f"(`pretrained_vq(ds)[1]['path']`)")
     cfg = gpt_config_for(vq, ds.frames, cfg)
-    # the auto-encoder by its file name (itself a key), not its path: a cache moved elsewhere still hits
-    key = config_key(cfg.to_dict(), asdict(train), ds.manifest["config_hash"], Path(vq_path).name)
+    # the auto-encoder by its weights, not its path: a cache moved elsewhere still hits, and two
+    # different auto-encoders saved under one file name never share a GPT
+    key = config_key(cfg.to_dict(), asdict(train), ds.manifest["config_hash"], model_digest(vq))
     path = cache_dir() / f"gpt-{key}.pt"
     device = device or default_device()
     if path.exists() and not retrain:

@@ -61,3 +61,22 @@ def test_path_errors_name_the_problem(scene, grid):
         grid.astar(free, (np.nan, 1.0))
     with pytest.raises(ValueError, match="resolution"):
         OccupancyGrid(scene, resolution=0)
+
+
+def test_random_free_points_reachable_from_a_start_are_reachable():
+    """A cluttered room can fall apart into parts: with ``reachable_from`` every drawn goal has a route."""
+    from data_synth.scene import generate_scene
+
+    rng = np.random.default_rng(0)
+    split = 0
+    for sid in range(12):
+        g = OccupancyGrid(generate_scene(sid, seed=0))
+        start = g.random_free_point(rng)
+        lengths, route_to = g.routes_from(start)
+        split += int((~np.isfinite(lengths) & (g.dist >= g.clearance)).any())    # free cells out of reach
+        for _ in range(5):
+            goal = g.random_free_point(rng, reachable_from=start)
+            assert np.isfinite(lengths[g.cell(goal)]) and len(route_to(goal)) >= 2
+    assert split > 0, "no room had unreachable free cells: the test shows nothing"
+    with pytest.raises(PathError, match="reachable_from"):
+        g.random_free_point(rng, reachable_from=(-1.0, -1.0))
