@@ -1,13 +1,16 @@
 """Atomic file writes, the one helper every writer of the project uses.
 
-A reader sees the old file or the new one, never half of one: the content goes to a temporary file
-beside the target (a name unique to the process and the call, so two writers of the same output
-never share it), which is then renamed over the target (``os.replace`` is atomic on one file system).
-If writing fails, the temporary file is removed and the target is left as it was.
+A reader sees the old file or the new one, never half of one: the content goes to a file of the same
+name in a temporary folder beside the target (a folder unique to the process and the call, so two
+writers of the same output never share it; the same name, because ``torch.save`` records a file's
+name inside it and identical builds must give identical bytes), which is then renamed over the target
+(``os.replace`` is atomic on one file system). If writing fails, the temporary folder is removed and
+the target is left as it was.
 """
 from __future__ import annotations
 
 import os
+import shutil
 import uuid
 from pathlib import Path
 
@@ -18,13 +21,14 @@ def atomic_write(path, write) -> Path:
     if path.is_dir():
         raise IsADirectoryError(f"cannot write {path}: it is a directory")
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}-{uuid.uuid4().hex[:8]}.tmp")
+    folder = path.with_name(f".{path.name}.{os.getpid()}-{uuid.uuid4().hex[:8]}.tmp")
+    folder.mkdir()
+    tmp = folder / path.name
     try:
         write(tmp)
         os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
     return path
 
 

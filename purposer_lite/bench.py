@@ -200,12 +200,6 @@ def main(argv=None) -> int:
     lp.add_argument("--seed", type=seed_arg, default=0)
     lp.add_argument("--json", action="store_true")
     a = p.parse_args(argv)
-    if a.cmd == "long" and (a.lists < 1 or a.candidates < 1):
-        p.error("--lists and --candidates must be >= 1")
-    if a.cmd == "sample" and (a.k < 1 or a.repeats < 1):
-        p.error("--k and --repeats must be >= 1")
-    if getattr(a, "steps", None) is not None and a.steps < 1:
-        p.error(f"--steps must be >= 1, got {a.steps}")
     from data_synth.dataset import DatasetError
 
     from .checkpoint import CheckpointError

@@ -23,6 +23,7 @@ import torch
 from tqdm.auto import tqdm
 
 from data_synth.body_surface import surface_points
+from data_synth.checks import check_motion
 from data_synth.rotations import matrix_to_rot6d, rot6d_to_matrix
 from data_synth.skeleton import forward_kinematics
 from data_synth.stats import FOOT_JOINTS

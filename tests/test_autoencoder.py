@@ -103,8 +103,8 @@ def test_one_batch_overfit(debug_dataset):
 
 
 @pytest.mark.parametrize("make,msg", [
-    (lambda r, q: (r[..., :2], q), "root translation must be"),
-    (lambda r, q: (r, q[..., :5]), "rotations must be"),
+    (lambda r, q: (r[..., :2], q), r"expected root \(B, T, 3\).*got \(4, 64, 2\)"),
+    (lambda r, q: (r, q[..., :5]), r"rot6d \(B, T, 22, 6\).*got \(4, 64, 3\) and \(4, 64, 22, 5\)"),
     (lambda r, q: (r.masked_fill(torch.rand_like(r) < 0.1, math.nan), q), "NaN or inf"),
     (lambda r, q: (r, q.masked_fill(torch.rand_like(q) < 0.1, math.inf)), "NaN or inf"),
     (lambda r, q: (r[:, :1], q[:, :1]), "multiple of 2 frames"),

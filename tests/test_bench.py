@@ -18,7 +18,7 @@ def test_sample_bench_json():
 def test_bench_bad_input(tmp_path):
     for args, msg in [(("vq", "--data", str(tmp_path / "nope"), "--json"), "no dataset directory"),
                       (("gpt", "--data", str(tmp_path), "--json"), "no manifest.json"),
-                      (("vq", "--data", str(tmp_path), "--steps", "0"), "--steps must be >= 1"),
-                      (("sample", "--k", "0"), "--k and --repeats must be >= 1")]:
+                      (("vq", "--data", str(tmp_path), "--steps", "0"), "argument --steps: must be a positive integer, got 0"),
+                      (("sample", "--k", "0"), "argument --k: must be a positive integer, got 0")]:
         r = run(*args)
         assert r.returncode != 0 and msg in r.stderr and "Traceback" not in r.stderr

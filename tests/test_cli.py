@@ -26,7 +26,7 @@ def test_build_and_stats_json(tmp_path):
 def test_bad_input_exits_nonzero_without_traceback(tmp_path):
     cases = [
         (("build", "--out", str(tmp_path / "x"), "--preset", "huge"), "invalid choice: 'huge'"),
-        (("build", "--out", str(tmp_path / "x"), "--seed", "-1"), "--seed must be >= 0"),
+        (("build", "--out", str(tmp_path / "x"), "--seed", "-1"), "argument --seed: must be between 0 and 4294967295, got -1"),
         (("stats", str(tmp_path / "missing"), "--json"), "no dataset directory"),
         (("stats", str(tmp_path), "--json"), "no manifest.json"),
         (("explode",), "invalid choice"),

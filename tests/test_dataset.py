@@ -113,16 +113,21 @@ def test_missing_and_corrupt(tmp_path, debug_dataset_dir):
     import shutil
     bad = tmp_path / "bad"
     shutil.copytree(debug_dataset_dir, bad)
-    (bad / "train.pt").write_bytes(b"not a torch file")
+    size = (bad / "train.pt").stat().st_size
+    (bad / "train.pt").write_bytes(b"not a torch file".ljust(size, b"."))      # same size: past the cheap check
     with pytest.raises(DatasetError, match="train.pt is corrupt"):
         dataset.load(bad)
     with pytest.raises(DatasetError, match="checksum"):
         dataset.load(bad, verify=True)
+    (bad / "train.pt").write_bytes(b"not a torch file")
+    with pytest.raises(DatasetError, match=f"train.pt has 16 bytes, its manifest says {size}"):
+        dataset.load(bad)
     (bad / "manifest.json").write_text("{ truncated")
     with pytest.raises(DatasetError, match="corrupt"):
         dataset.load(bad)
     (bad / "manifest.json").unlink()
     shutil.copy(debug_dataset_dir / "manifest.json", bad / "manifest.json")
+    shutil.copy(debug_dataset_dir / "train.pt", bad / "train.pt")
     (bad / "test.pt").unlink()
     with pytest.raises(DatasetError, match="test.pt is missing"):
         dataset.load(bad)

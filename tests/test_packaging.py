@@ -72,7 +72,10 @@ def test_nbval_fails_on_a_wrong_value(tmp_path):
 
     nb = json.loads((ROOT / "notebooks" / "01_synthetic_scenes.ipynb").read_text())
     cell = next(c for c in nb["cells"] if "assert (round(scene.size[0], 2)" in "".join(c["source"]))
-    cell["source"] = [line.replace("(4.82, 5.26)", "(9.99, 9.99)") for line in cell["source"]]
+    src = "".join(cell["source"])
+    wrong = re.sub(r"== \(\d+\.\d+, \d+\.\d+\)", "== (9.99, 9.99)", src)
+    assert wrong != src, "the expected room size is no longer written as == (x.xx, y.yy)"
+    cell["source"] = wrong.splitlines(keepends=True)
     (tmp_path / "wrong.ipynb").write_text(json.dumps(nb))
     r = subprocess.run([sys.executable, "-m", "pytest", "--nbval-lax", "-q", "-p", "no:cacheprovider", "wrong.ipynb"],
                        cwd=tmp_path, capture_output=True, text=True, timeout=300)
