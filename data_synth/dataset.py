@@ -30,6 +30,7 @@ from tqdm.auto import tqdm
 from .actions import ACTIONS, ActionError, generate_clip
 from .checks import check_seed
 from .files import atomic_write
+from .frames import clip_to_world, forward_yaw, rotate_xy, world_to_clip  # noqa: F401 (part of the data contract)
 from .furniture import LABELS
 from .navigation import OccupancyGrid
 from .scene import POINT_LABELS, Scene, SceneConfig, generate_scene
@@ -105,34 +106,8 @@ def preset(name: str) -> DatasetConfig:
 # canonical frames
 
 
-def _yaw_of(rot6d_root: np.ndarray) -> float:
-    # the 6D vector starts with the first column of R: where the body's forward (+x) points
-    return float(np.arctan2(rot6d_root[1], rot6d_root[0]))
-
-
-def rotate_xy(xy: np.ndarray, yaw) -> np.ndarray:
-    """Rotate 2D vectors ``(..., 2)`` by ``yaw`` (a number, or one angle per vector)."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.stack([c * xy[..., 0] - s * xy[..., 1], s * xy[..., 0] + c * xy[..., 1]], -1)
-
-
-def world_to_clip(p: np.ndarray, frame) -> np.ndarray:
-    """Points ``(..., 2 or 3)`` from the room into a clip's canonical frame ``(x0, y0, yaw0)``."""
-    p = np.array(p, dtype=np.float64, copy=True)
-    p[..., :2] = rotate_xy(p[..., :2] - np.asarray(frame[:2]), -float(frame[2]))
-    return p
-
-
-def clip_to_world(p, frame):
-    """Inverse of :func:`world_to_clip`; accepts numpy or torch ``(..., 2 or 3)``."""
-    is_t = isinstance(p, torch.Tensor)
-    a = p.detach().cpu().double().numpy() if is_t else np.array(p, dtype=np.float64, copy=True)
-    a[..., :2] = rotate_xy(a[..., :2], float(frame[2])) + np.asarray(frame[:2], float)
-    return torch.tensor(a, dtype=p.dtype) if is_t else a
-
-
 def _canonicalise(clip, pts_world, labels_world, cfg: DatasetConfig, rng):
-    frame = np.array([clip.root[0, 0], clip.root[0, 1], _yaw_of(clip.rot6d[0, 0])])
+    frame = np.array([clip.root[0, 0], clip.root[0, 1], forward_yaw(clip.rot6d[0, 0])])
     root = world_to_clip(clip.root, frame).astype(np.float32)
     joints = world_to_clip(clip.joints, frame).astype(np.float32)
     path = world_to_clip(clip.path, frame).astype(np.float32)

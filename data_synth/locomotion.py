@@ -13,14 +13,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
+from .frames import wrap
 from .navigation import resample_path
 from .skeleton import ANKLE_HEIGHT, HIP_DROP, HIP_HALF_WIDTH, LEG_LENGTH, STAND_PELVIS_HEIGHT
 
 FPS = 30
-
-
-def wrap(a):
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
 def minjerk(u):

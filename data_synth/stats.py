@@ -22,7 +22,8 @@ import torch
 
 from .actions import ACTIONS
 from .body_surface import surface_points
-from .dataset import SyntheticDataset, clip_to_world
+from .dataset import SyntheticDataset
+from .frames import clip_to_world
 from .locomotion import FPS
 from .rotations import rot6d_to_matrix
 from .skeleton import JOINT_INDEX, forward_kinematics

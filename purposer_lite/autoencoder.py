@@ -159,9 +159,9 @@ class MotionVQ(nn.Module):
         return self.decoder(self.quantizer.lookup(idx))
 
     @torch.no_grad()
-    def decode(self, idx, start_xy=None):
+    def decode(self, idx):
         """Indices -> motion ``root (B, T, 3)``, ``rot6d (B, T, J, 6)``."""
-        return features_to_motion(self.normalizer.inverse(self.decode_features(idx)), start_xy)
+        return features_to_motion(self.normalizer.inverse(self.decode_features(idx)))
 
     def factor(self, frames: int, steps: int) -> int:
         """Frames per latent step, derived from the shapes (and checked against the config)."""

@@ -17,6 +17,10 @@ import torch
 from data_synth.checks import positive_int, seed_arg
 
 
+# the per-segment bounds a long-term motion is held to (issue 16): walk path error and target error, cm
+LONG_BOUNDS_CM = dict(path=10.0, target=8.0)
+
+
 def bench_vq(args) -> dict:
     from data_synth.dataset import load
 
@@ -156,12 +160,13 @@ def bench_long(args) -> dict:
                          contact=rep["contact"], noncollision=rep["noncollision"], segments=len(rep["segments"])))
     if not runs:
         raise ValueError("no test room can carry out any of the command lists")
-    bound = {"path_walk": 10.0}
+    def bound(kind):
+        return LONG_BOUNDS_CM["path" if kind == "path_walk" else "target"]
     summary = {k: dict(mean=round(statistics.mean(v), 2), median=round(statistics.median(v), 2), max=round(max(v), 2),
-                       n=len(v), within_bound=round(sum(x <= bound.get(k, 8.0) for x in v) / len(v), 3))
+                       n=len(v), within_bound=round(sum(x <= bound(k) for x in v) / len(v), 3))
                for k, v in sorted(errs.items())}
     all_t = [x for k, v in errs.items() if k.startswith("target_") for x in v]
-    inside = [x <= bound.get(k, 8.0) for k, v in errs.items() for x in v]
+    inside = [x <= bound(k) for k, v in errs.items() for x in v]
     contacts = [r["contact"] for r in runs if r["contact"] is not None]
     return dict(lists=len(runs), candidates=args.candidates, samples_per_segment_mean=round(samples / max(n_segments, 1), 2),
                 path_err_cm_mean=summary.get("path_walk", {}).get("mean"), path_err_cm_max=summary.get("path_walk", {}).get("max"),
@@ -172,7 +177,7 @@ def bench_long(args) -> dict:
                 generate_seconds_median=round(statistics.median(seconds), 2),
                 segments_within_bound=round(sum(inside) / len(inside), 3), segments_outside_bound=len(inside) - sum(inside),
                 by_kind=summary, runs=runs,
-                bounds_cm=dict(path=10.0, target=8.0))
+                bounds_cm=dict(LONG_BOUNDS_CM))
 
 
 def main(argv=None) -> int:

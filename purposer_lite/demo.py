@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import time
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -86,7 +85,7 @@ def motion_report(ds, scene, motion) -> dict:
             rec.update(target_root=np.round(s.target[0].numpy(), 3).tolist(), target_err_cm=round(s.target_err_cm, 2))
             if s.action in ("sit", "lie"):
                 d = float(metrics.min_distance(scene, pts[s.end - 1:s.end], [s.object_id])[0])
-                rec.update(final_distance_m=round(d, 4), contact_002=d < 0.02)
+                rec.update(final_distance_m=round(d, 4), contact_002=d < metrics.CONTACT_M)
         rec["samples"] = s.samples
         segs.append(rec)
     inter = [s for s in segs if "contact_002" in s]

@@ -9,7 +9,7 @@ from __future__ import annotations
 import torch
 
 from data_synth.actions import ACTIONS
-from data_synth.dataset import clip_to_world
+from data_synth.frames import clip_to_world
 from data_synth.stats import body_surface_from_motion
 
 from . import metrics
@@ -35,7 +35,7 @@ def decode(vq: MotionVQ, idx: torch.Tensor, batch_size: int = 256):
 
 
 @torch.no_grad()
-def physics(ds, split: str, clip_ids, root, rot6d, threshold=0.02):
+def physics(ds, split: str, clip_ids, root, rot6d, threshold=metrics.CONTACT_M):
     """Per clip: mean non-collision over frames, and contact of the final (anchor) frame with
     the target object (``None`` for clips without one). ``threshold`` may be a tuple of
     thresholds; then one contact list per threshold is returned."""
@@ -88,7 +88,7 @@ def motion_metrics(ds, split: str, data: dict, root, rot6d, path=None, prior=Non
     if path is not None:
         out["path_err_cm_walk"] = 100 * float(metrics.path_error(root[walk], path[walk]).mean())
     view = _SplitView(ds, {**ds.splits, split: data})
-    nonc, (c2, c1) = physics(view, split, range(len(root)), root, rot6d, (0.02, 0.01))
+    nonc, (c2, c1) = physics(view, split, range(len(root)), root, rot6d, (metrics.CONTACT_M, 0.01))
     out["noncollision"] = sum(nonc) / len(nonc)
     inter_ids = inter.nonzero().flatten().tolist()
     out["contact_002"] = sum(c2[i] for i in inter_ids) / max(len(inter_ids), 1)

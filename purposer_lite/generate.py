@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from data_synth.dataset import world_to_clip
+from data_synth.frames import world_to_clip
 from data_synth.navigation import OccupancyGrid, resample_path
 
 from .autoencoder import MotionVQ
@@ -51,7 +51,7 @@ def path_to_goal(scene, frame, start_xy, goal_xy, steps: int, speed: float = 1.1
 
 def check_path_in_room(scene, frame, path: torch.Tensor, margin: float = 0.0) -> None:
     """Raise a ValueError naming the first path point (clip frame ``(B, T', 2)``) outside the room."""
-    from data_synth.dataset import clip_to_world
+    from data_synth.frames import clip_to_world
 
     world = clip_to_world(path.reshape(-1, 2), frame)
     inside = scene.contains_xy(world, margin)

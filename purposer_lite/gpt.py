@@ -63,7 +63,7 @@ MODES = {"scene": ("none", "prompt", "feature"), "action": ("none", "prompt", "f
 @dataclass(frozen=True)
 class GPTConfig:
     groups: int = 8             # G, must match the auto-encoder
-    codes: int = 64             # K per book
+    codes: int = 128            # K per book, as VQConfig.codes (gpt_config_for copies the auto-encoder's)
     steps: int = 32             # T' (latent steps per clip)
     n_layer: int = 3
     n_head: int = 4
@@ -104,11 +104,7 @@ class GPTConfig:
         return tuple(p)
 
     def to_dict(self):
-        d = asdict(self)
-        for k in ("target_code", "odometry"):   # added later: left out when off, so earlier cache keys stay valid
-            if not d[k]:
-                del d[k]
-        return d
+        return asdict(self)
 
     # the paper's configurations (Table 1; Sec. 3.5)
     @classmethod

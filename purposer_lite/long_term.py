@@ -31,10 +31,11 @@ import torch
 
 from data_synth.actions import ACTIONS
 from data_synth.checks import check_motion, check_seed
-from data_synth.dataset import DatasetConfig, clip_to_world, scene_crop, world_to_clip
+from data_synth.dataset import DatasetConfig, scene_crop
+from data_synth.frames import frame_of, motion_to_clip, world_to_clip
 from data_synth.furniture import AFFORDANCES, LABELS
 from data_synth.navigation import OccupancyGrid, PathError, resample_path
-from data_synth.rotations import matrix_to_rot6d, rot6d_to_matrix, rot_z
+from data_synth.rotations import matrix_to_rot6d, rot6d_to_matrix
 
 from . import metrics
 from .conditioning import TARGET_DIM, Conditions, with_target_codes
@@ -92,13 +93,6 @@ class LongMotion:
     seams: list = field(default_factory=list)   # frame indices where a new clip starts
 
 
-def heading(rot6d_root: torch.Tensor) -> torch.Tensor:
-    """Yaw of a body from its pelvis' left axis, ``(..., 6) -> (...)``: well defined standing,
-    seated and lying on the back alike (the forward axis points up when lying)."""
-    left = rot6d_to_matrix(rot6d_root)[..., :, 1]
-    return torch.atan2(-left[..., 0], left[..., 1])
-
-
 # --- commands -----------------------------------------------------------------------------------
 
 
@@ -152,21 +146,6 @@ def resolve(scene, commands):
 # --- frames ---------------------------------------------------------------------------------------
 
 
-def frame_of(root: torch.Tensor, rot6d: torch.Tensor) -> tuple:
-    """The canonical frame ``(x0, y0, yaw0)`` of a clip starting with these frames (its first one)."""
-    fwd = rot6d_to_matrix(rot6d[0, 0])[:, 0]
-    return float(root[0, 0]), float(root[0, 1]), float(torch.atan2(fwd[1], fwd[0]))
-
-
-def to_clip(root, rot6d, frame, inverse: bool = False):
-    """Motion ``root (..., 3)``, ``rot6d (..., J, 6)`` from the room into a clip frame (or back)."""
-    r = (clip_to_world if inverse else world_to_clip)(root.numpy(), frame)
-    q = rot6d.clone()
-    turn = rot_z(torch.tensor(frame[2] if inverse else -frame[2], dtype=torch.float32))
-    q[..., 0, :] = matrix_to_rot6d(turn @ rot6d_to_matrix(q[..., 0, :]))
-    return torch.tensor(r, dtype=torch.float32), q
-
-
 # --- the planner ------------------------------------------------------------------------------------
 
 
@@ -189,7 +168,7 @@ class Planner:
         frames in the room, and its error (m) against the ``path (T', 2)`` or ``target (root, rot6d)`` (room)."""
         dev = next(model.parameters()).device
         frame = frame_of(motion.root[-self.f:], motion.rot6d[-self.f:])
-        obs_r, obs_q = to_clip(motion.root[-self.f:], motion.rot6d[-self.f:], frame)
+        obs_r, obs_q = motion_to_clip(motion.root[-self.f:], motion.rot6d[-self.f:], frame)
         observed = self.vq.encode(obs_r[None].to(dev), obs_q[None].to(dev))                # (1, 1, G)
         p, labs = scene_crop(self.pts, self.labs, frame, DatasetConfig.points_per_clip, DatasetConfig.crop_radius, self.rng)
         cond = Conditions(points=torch.tensor(p, dtype=torch.float32)[None], point_labels=torch.as_tensor(labs)[None].long(),
@@ -198,7 +177,7 @@ class Planner:
             cond.path = torch.tensor(world_to_clip(path, frame), dtype=torch.float32)[None]   # (1, T', 2)
             cond.goal = cond.path[:, -1]
         if target is not None:
-            tr, tq = to_clip(target[0][None], target[1][None], frame)
+            tr, tq = motion_to_clip(target[0][None], target[1][None], frame)
             goal = motion_joints(tr[None], tq[None])[0, 0]                                    # (J, 3)
             cond.target_mask = torch.zeros(1, self.steps, dtype=torch.bool)
             cond.target_mask[:, -1] = True
@@ -215,7 +194,7 @@ class Planner:
         else:
             err = metrics.path_error(r, cond.path.expand(k, -1, -1), self.f)
         best = int(err.argmin())
-        r, q = to_clip(r[best], q[best], frame, inverse=True)
+        r, q = motion_to_clip(r[best], q[best], frame, inverse=True)
         r = r + (motion.root[-1] - r[self.f - 1])                   # (float round-off)
         return r[self.f:], q[self.f:], float(err[best])
 

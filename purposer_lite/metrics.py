@@ -75,7 +75,10 @@ def min_distance(scene_sdf, points: torch.Tensor, object_ids=None) -> torch.Tens
     return sd.min(-1).values
 
 
-def contact(scene_sdf, points: torch.Tensor, threshold: float = 0.02, object_ids=None) -> torch.Tensor:
+CONTACT_M = 0.02          # HUMANISE's contact threshold (Sec. 4.1 [52]); PROX tables use 0.01
+
+
+def contact(scene_sdf, points: torch.Tensor, threshold: float = CONTACT_M, object_ids=None) -> torch.Tensor:
     """Per-frame contact: minimum signed distance below ``threshold``. ``(T, P, 3) -> (T,) bool``."""
     return min_distance(scene_sdf, points, object_ids) < threshold
 

@@ -24,6 +24,7 @@ from tqdm.auto import tqdm
 
 from data_synth.body_surface import surface_points
 from data_synth.checks import check_motion
+from data_synth.frames import boxes_to_clip
 from data_synth.rotations import matrix_to_rot6d, rot6d_to_matrix
 from data_synth.skeleton import forward_kinematics
 from data_synth.stats import FOOT_JOINTS
@@ -53,11 +54,8 @@ class PostOptConfig:
 def boxes_in_clip_frame(scene, frame, object_ids=None):
     """The scene's furniture boxes ``(centers, halves, yaws)`` in a clip's canonical frame."""
     c, h, y, _ = scene.box_arrays(object_ids)
-    x0, y0, yaw0 = (float(v) for v in frame)
-    cs, sn = torch.cos(torch.tensor(-yaw0)), torch.sin(torch.tensor(-yaw0))
-    dx, dy = c[:, 0] - x0, c[:, 1] - y0
-    c = torch.stack([cs * dx - sn * dy, sn * dx + cs * dy, c[:, 2]], -1)
-    return c, h, y - yaw0
+    c, y = boxes_to_clip(c, y, frame)
+    return c, h, y
 
 
 def near_boxes(boxes, root: torch.Tensor, reach: float = 1.2):

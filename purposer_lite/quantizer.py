@@ -42,8 +42,7 @@ class ProductQuantizer(nn.Module):
             raise ValueError(f"indices must end in G={self.G} codebooks, got shape {tuple(idx.shape)}")
         if idx.min() < 0 or idx.max() >= self.K:
             raise ValueError(f"indices must be in [0, {self.K}), got range [{int(idx.min())}, {int(idx.max())}]")
-        books = self.codebooks[torch.arange(self.G, device=idx.device)]          # (G, K, D)
-        codes = books[torch.arange(self.G, device=idx.device), idx]             # (..., G, D)
+        codes = self.codebooks[torch.arange(self.G, device=idx.device), idx]    # book g, code idx[..., g]: (..., G, D)
         return codes.flatten(-2)
 
     def forward(self, z: torch.Tensor, mask: torch.Tensor | None = None):

@@ -25,10 +25,11 @@ from torch import nn
 from tqdm.auto import tqdm
 
 from data_synth.actions import ACTIONS
-from data_synth.dataset import clip_to_world
+from data_synth.frames import clip_to_world
 from data_synth.furniture import AFFORDANCES, LABELS
 from data_synth.phases import CONTACT_GAP
 from data_synth.rotations import matrix_to_rot6d, rot6d_to_matrix, rot_z
+from data_synth.skeleton import NUM_JOINTS
 from data_synth.stats import body_surface_from_motion
 
 from .checkpoint import cache_dir, config_key, load_checkpoint, load_state, reproducible, save_checkpoint
@@ -36,7 +37,7 @@ from .features import motion_joints
 from .train_vq import one_cycle
 
 TARGET_ACTIONS = ("sit", "lie", "stand_up")
-POSE_DIM = 3 + 22 * 6
+POSE_DIM = 3 + NUM_JOINTS * 6
 COND_DIM = len(TARGET_ACTIONS) + len(LABELS) + 4
 
 
@@ -91,7 +92,7 @@ def from_object_frame(vec, origin, yaw):
     """Inverse of :func:`to_object_frame`, batched: ``(B, POSE_DIM) -> root (B, 3), rot6d (B, J, 6)``."""
     R = rot_z(torch.tensor(yaw, dtype=torch.float32))
     root = vec[:, :3] @ R.T + torch.as_tensor(origin, dtype=torch.float32)
-    q = vec[:, 3:].reshape(-1, 22, 6).clone()
+    q = vec[:, 3:].reshape(-1, NUM_JOINTS, 6).clone()
     q[:, 0] = matrix_to_rot6d(R @ rot6d_to_matrix(q[:, 0]))
     return root, q
 
@@ -148,11 +149,11 @@ def train_targets(model: TargetPoseVAE, x, c, on_step=None, progress=True) -> di
     sched = one_cycle(opt, cfg.lr, cfg.steps, warmup=0.3)
     g = torch.Generator().manual_seed(cfg.seed)
     t0 = time.perf_counter()
-    joints = motion_joints(x[:, None, :3], x[:, None, 3:].view(-1, 1, 22, 6))
+    joints = motion_joints(x[:, None, :3], x[:, None, 3:].view(-1, 1, NUM_JOINTS, 6))
     for step in tqdm(range(cfg.steps), desc="target poses", disable=not progress, mininterval=1.0):
         b = torch.randint(len(x), (cfg.batch_size,), generator=g)
         xh, mu, logvar = model(x[b], c[b])
-        jh = motion_joints(xh[:, None, :3], xh[:, None, 3:].view(-1, 1, 22, 6))
+        jh = motion_joints(xh[:, None, :3], xh[:, None, 3:].view(-1, 1, NUM_JOINTS, 6))
         rec = F.mse_loss((xh - model.mean) / model.std, (x[b] - model.mean) / model.std)
         pos = (jh - joints[b]).abs().mean()
         kl = -0.5 * torch.mean(1 + logvar - mu ** 2 - logvar.exp())

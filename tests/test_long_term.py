@@ -66,7 +66,7 @@ def test_demo_cli_rejects_bad_commands_quickly(tmp_path):
 
 def test_heading_is_defined_standing_and_lying():
     from data_synth.rotations import matrix_to_rot6d, rot_z
-    from purposer_lite.long_term import heading
+    from data_synth.frames import heading
 
     for yaw in (-2.5, 0.0, 1.0, 3.0):
         Rz = rot_z(torch.tensor(yaw))
@@ -77,7 +77,7 @@ def test_heading_is_defined_standing_and_lying():
 
 
 def test_clip_frame_round_trip(debug_dataset):
-    from purposer_lite.long_term import frame_of, to_clip
+    from data_synth.frames import frame_of, motion_to_clip as to_clip
 
     d = debug_dataset.train
     world = to_clip(d["root"][0], d["rot6d"][0], d["frame"][0].tolist(), inverse=True)   # the clip back in its room

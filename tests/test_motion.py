@@ -115,7 +115,8 @@ def test_clips_are_windows_of_varied_performances():
 def test_walking_onto_a_seat_ends_in_a_pivot(scene, grid):
     """plan_walk with exact final spots: the walk lands on them, and turns towards the final heading
     while walking in (the last strides lead), so no more than one pair of in-place steps follows."""
-    from data_synth.locomotion import Feet, Style, plan_walk, wrap
+    from data_synth.frames import wrap
+    from data_synth.locomotion import Feet, Style, plan_walk
 
     style = Style()
     start = Feet.standing(np.array([0.0, 0.0]), 0.0, style.stance_width)
