@@ -19,7 +19,8 @@ from tqdm.auto import tqdm
 from data_synth.skeleton import NUM_JOINTS
 
 from . import metrics
-from .checkpoint import CheckpointError, cache_dir, config_key, load_checkpoint, load_state, reproducible, save_checkpoint
+from .checkpoint import CheckpointError, load_checkpoint, load_state
+from .training import train_or_load
 
 POSE_DIM = (NUM_JOINTS - 1) * 6
 
@@ -102,16 +103,8 @@ def train_pose_prior(model: PoseVAE, rot6d: torch.Tensor, progress: bool = True)
 
 def pretrained_pose_prior(ds, cfg: PosePriorConfig = PosePriorConfig(), progress: bool = True, retrain: bool = False):
     """The pose VAE for ``ds`` (train split), from the cache when trained before: ``(model, info)``."""
-    key = config_key(cfg.to_dict(), ds.manifest["config_hash"])
-    path = cache_dir() / f"poseprior-{key}.pt"
-    if path.exists() and not retrain:
-        blob = load_checkpoint(path, "pose_prior", cfg.to_dict())
-        return load_state(PoseVAE(cfg), blob, path).eval(), dict(blob["meta"], cached=True, path=str(path))
-    with reproducible(cfg.seed):
-        model = PoseVAE(cfg)
-        info = train_pose_prior(model, ds.train["rot6d"], progress)
-    save_checkpoint(path, "pose_prior", cfg.to_dict(), model, meta=info)
-    return model, dict(info, cached=False, path=str(path))
+    return train_or_load("pose_prior", cfg.to_dict(), (ds.manifest["config_hash"],), lambda: PoseVAE(cfg),
+                         lambda m: train_pose_prior(m, ds.train["rot6d"], progress), cfg.seed, retrain, device="cpu")
 
 
 def load_pose_prior(path) -> PoseVAE:

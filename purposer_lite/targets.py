@@ -32,9 +32,8 @@ from data_synth.rotations import matrix_to_rot6d, rot6d_to_matrix, rot_z
 from data_synth.skeleton import NUM_JOINTS
 from data_synth.stats import body_surface_from_motion
 
-from .checkpoint import cache_dir, config_key, load_checkpoint, load_state, reproducible, save_checkpoint
 from .features import motion_joints
-from .train_vq import one_cycle
+from .training import one_cycle, train_or_load
 
 TARGET_ACTIONS = ("sit", "lie", "stand_up")
 POSE_DIM = 3 + NUM_JOINTS * 6
@@ -169,17 +168,11 @@ def train_targets(model: TargetPoseVAE, x, c, on_step=None, progress=True) -> di
 
 
 def pretrained_targets(ds, cfg: TargetConfig = TargetConfig(), progress=True, retrain=False, on_step=None):
-    key = config_key(cfg.to_dict(), ds.manifest["config_hash"])
-    path = cache_dir() / f"targets-{key}.pt"
-    if path.exists() and not retrain:
-        blob = load_checkpoint(path, "targets", cfg.to_dict())
-        return load_state(TargetPoseVAE(cfg), blob, path).eval(), dict(blob["meta"], cached=True, path=str(path))
-    x, c = target_training_set(ds)
-    with reproducible(cfg.seed):                 # the initial weights too, not only the batches
-        model = TargetPoseVAE(cfg)
-        info = train_targets(model, x, c, on_step=on_step, progress=progress)
-    save_checkpoint(path, "targets", cfg.to_dict(), model, meta=info)
-    return model, dict(info, cached=False, path=str(path))
+    def fit(model):
+        x, c = target_training_set(ds)
+        return train_targets(model, x, c, on_step=on_step, progress=progress)
+    return train_or_load("targets", cfg.to_dict(), (ds.manifest["config_hash"],), lambda: TargetPoseVAE(cfg), fit,
+                         cfg.seed, retrain, device="cpu")
 
 
 @torch.no_grad()

@@ -9,11 +9,10 @@ import torch
 from tqdm.auto import tqdm
 
 from .autoencoder import MotionVQ
-from .checkpoint import (CheckpointError, cache_dir, config_key, load_checkpoint, load_state, model_digest, reproducible,
-                         save_checkpoint)
+from .checkpoint import CheckpointError, load_checkpoint, load_state, model_digest
 from .conditioning import TargetSteps, conditions_from_split
 from .gpt import GPTConfig, PurposerGPT, fit_odometry
-from .train_vq import default_device, one_cycle
+from .training import default_device, one_cycle, train_or_load
 
 
 @dataclass(frozen=True)
@@ -121,15 +120,10 @@ def pretrained_gpt(ds, vq: MotionVQ, vq_path: str, cfg: GPTConfig, train: GPTTra
     cfg = gpt_config_for(vq, ds.frames, cfg)
     # the auto-encoder by its weights, not its path: a cache moved elsewhere still hits, and two
     # different auto-encoders saved under one file name never share a GPT
-    key = config_key(cfg.to_dict(), asdict(train), ds.manifest["config_hash"], model_digest(vq))
-    path = cache_dir() / f"gpt-{key}.pt"
     device = device or default_device()
-    if path.exists() and not retrain:
-        model = load_gpt(path, cfg).to(device).eval()
-        return model, dict(load_checkpoint(path, "gpt")["meta"], cached=True, path=str(path))
-    idx = encode_split(vq, ds.train) if idx is None else idx
-    with reproducible(train.seed):            # the initial weights too depend on the seed only
-        model = PurposerGPT(cfg)
-        info = train_gpt(model, idx, ds.train, train, device=device, on_step=on_step, progress=progress, desc=desc, vq=vq)
-    save_checkpoint(path, "gpt", cfg.to_dict(), model, meta=dict(info, vq=str(vq_path)))
-    return model, dict(info, cached=False, path=str(path))
+
+    def fit(model):
+        tokens = encode_split(vq, ds.train) if idx is None else idx
+        return train_gpt(model, tokens, ds.train, train, device=device, on_step=on_step, progress=progress, desc=desc, vq=vq)
+    return train_or_load("gpt", cfg.to_dict(), (asdict(train), ds.manifest["config_hash"], model_digest(vq)),
+                         lambda: PurposerGPT(cfg), fit, train.seed, retrain, meta=dict(vq=str(vq_path)), device=device)

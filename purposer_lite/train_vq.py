@@ -14,7 +14,8 @@ import torch
 from tqdm.auto import tqdm
 
 from .autoencoder import MotionVQ, VQConfig
-from .checkpoint import CheckpointError, cache_dir, config_key, load_checkpoint, load_state, reproducible, save_checkpoint
+from .checkpoint import CheckpointError, load_checkpoint, load_state
+from .training import default_device, one_cycle, train_or_load
 from .features import features_to_motion, motion_joints, motion_to_features
 from .quantizer import ProductQuantizer
 
@@ -27,19 +28,6 @@ class VQTrainConfig:
     w_pos: float = 20.0
     reset_every: int = 50       # dead-code reset period (steps); 0 disables
     seed: int = 0
-
-
-def default_device() -> torch.device:
-    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-
-
-def one_cycle(opt, lr: float, steps: int, warmup: float):
-    """A one-cycle learning-rate schedule over ``steps``, warming up for the fraction ``warmup``.
-
-    torch's ``OneCycleLR`` divides by zero when the warm-up is exactly one step (20 steps at 5 %,
-    10 at 10 %), so short runs warm up over at least 1.5 steps."""
-    pct = min(max(warmup, 1.5 / steps), 0.9) if steps > 1 else warmup
-    return torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=steps, pct_start=pct)
 
 
 def vq_losses(model: MotionVQ, x, root, joints, w_pos: float):
@@ -131,13 +119,6 @@ def pretrained_vq(ds, cfg: VQConfig = VQConfig(), train: VQTrainConfig = VQTrain
     The cache key covers the model config, the training config and the dataset's config hash,
     so any change retrains. Returns ``(model, info)``.
     """
-    key = config_key(cfg.to_dict(), asdict(train), ds.manifest["config_hash"])
-    path = cache_dir() / f"vq-{key}.pt"
-    if path.exists() and not retrain:
-        model = load_vq(path, cfg)
-        return model.to(device or default_device()).eval(), dict(load_checkpoint(path, "vq")["meta"], cached=True, path=str(path))
-    with reproducible(train.seed):            # the initial weights too depend on the seed only
-        model = MotionVQ(cfg)
-        info = train_vq(model, ds.train, train, device=device, on_step=on_step, progress=progress)
-    save_checkpoint(path, "vq", cfg.to_dict(), model, meta=dict(info, data=ds.manifest["config_hash"]))
-    return model, dict(info, cached=False, path=str(path))
+    return train_or_load("vq", cfg.to_dict(), (asdict(train), ds.manifest["config_hash"]), lambda: MotionVQ(cfg),
+                         lambda m: train_vq(m, ds.train, train, device=device, on_step=on_step, progress=progress),
+                         train.seed, retrain, meta=dict(data=ds.manifest["config_hash"]), device=device)

@@ -152,7 +152,7 @@ def test_checkpoint_round_trip_and_mismatch(tmp_path, debug_dataset):
 
 def test_short_runs_train_whatever_the_step_count():
     """torch's OneCycleLR divides by zero when the warm-up is exactly one step (20 steps at 5 %)."""
-    from purposer_lite.train_vq import one_cycle
+    from purposer_lite.training import one_cycle
 
     for steps in (1, 2, 10, 20, 33):
         opt = torch.optim.SGD([torch.nn.Parameter(torch.zeros(1))], lr=1.0)

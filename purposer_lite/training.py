@@ -1,0 +1,44 @@
+"""What every trainer shares: the device, the learning-rate schedule, and "train once, then load
+from the cache" (:func:`train_or_load`), used by the auto-encoder, the GPTs, the pose prior and the
+target-pose model alike."""
+from __future__ import annotations
+
+import torch
+
+from .checkpoint import cache_dir, config_key, load_checkpoint, load_state, reproducible, save_checkpoint
+
+
+def default_device() -> torch.device:
+    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def one_cycle(opt, lr: float, steps: int, warmup: float):
+    """A one-cycle learning-rate schedule over ``steps``, warming up for the fraction ``warmup``.
+
+    torch's ``OneCycleLR`` divides by zero when the warm-up is exactly one step (20 steps at 5 %,
+    10 at 10 %), so short runs warm up over at least 1.5 steps."""
+    pct = min(max(warmup, 1.5 / steps), 0.9) if steps > 1 else warmup
+    return torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=steps, pct_start=pct)
+
+
+def train_or_load(kind: str, config: dict, key_parts: tuple, make, fit, seed: int, retrain: bool = False,
+                  meta: dict | None = None, device=None):
+    """A model of ``kind`` from the cache, or trained now and cached.
+
+    The cache file is ``<cache>/models/<kind>-<key>.pt`` with ``key = config_key(config, *key_parts)``
+    (the config, the training settings, the data: whatever the weights depend on). ``make()`` builds
+    an untrained model, ``fit(model)`` trains it and returns its info; both run inside
+    ``reproducible(seed)``, so one key means one set of weights. Returns ``(model in eval mode, info)``
+    with ``info["cached"]`` and ``info["path"]``.
+    """
+    path = cache_dir() / f"{kind}-{config_key(config, *key_parts)}.pt"
+    device = device or default_device()
+    if path.exists() and not retrain:
+        blob = load_checkpoint(path, kind, config)
+        model = load_state(make(), blob, path)
+        return model.to(device).eval(), dict(blob["meta"], cached=True, path=str(path))
+    with reproducible(seed):                  # the initial weights too depend on the seed only
+        model = make()
+        info = fit(model)
+    save_checkpoint(path, kind, config, model, meta=dict(info, **(meta or {})))
+    return model.to(device).eval(), dict(info, cached=False, path=str(path))
