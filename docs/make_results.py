@@ -76,11 +76,24 @@ def main(argv=None) -> int:
     t0, t1 = _load("table1.json"), _load("table1_seed1.json")
     if t0 and t1:
         out.append("## Table 1, two seeds (the run-to-run spread)\n")
-        out.append("| row | non-coll. seed 0 | seed 1 | NLL seed 0 | seed 1 | follow slope seed 0 | seed 1 |\n|---|---|---|---|---|---|---|")
+        out.append("| row | non-coll. seed 0 | seed 1 | NLL seed 0 | seed 1 | contact 2 cm seed 0 | seed 1 | "
+                   "follow slope seed 0 | seed 1 |\n|---|---|---|---|---|---|---|---|---|")
         for a, b in zip(t0["rows"], t1["rows"]):
             out.append(f"| {a['row']} | {a['noncollision']:.4f} | {b['noncollision']:.4f} | {a['nll']:.3f} | {b['nll']:.3f} | "
-                       f"{_f(a.get('follow_slope'))} | {_f(b.get('follow_slope'))} |")
-        out.append("")
+                       f"{a['contact_002']:.3f} | {b['contact_002']:.3f} | {_f(a.get('follow_slope'))} | {_f(b.get('follow_slope'))} |")
+        r1 = [r["noncollision"] for r in (t0["rows"][0], t1["rows"][0])]
+        full = [r["noncollision"] for r in (t0["rows"][8], t1["rows"][8])]
+        out.append(f"\nNon-collision of the unconditioned row 1 against our full interaction model (row 9): "
+                   f"{r1[0]:.4f} / {r1[1]:.4f} against {full[0]:.4f} / {full[1]:.4f}; the gap "
+                   f"({min(full) - max(r1):.4f} at its smallest) against the spread between seeds "
+                   f"({abs(r1[0] - r1[1]):.4f} for row 1, {abs(full[0] - full[1]):.4f} for row 9).\n")
+    if g:
+        out.append("## What the models do not do yet\n")
+        out.append(f"The interaction model follows a moved target pose only partly: `target_follow_slope` "
+                   f"{g['target_follow_slope']:.2f} (1 would follow it fully) and its samples end "
+                   f"{g['target_err_cm']:.1f} cm from the target on average, against about 4.5 cm for the auto-encoder's "
+                   f"own reconstructions. The locomotion model follows its goal (`goal_follow_slope` "
+                   f"{g['goal_follow_slope']:.2f}) and its path ({g['path_err_cm']:.1f} cm).\n")
     (RES / "benchmarks.md").write_text("\n".join(out) + "\n")
     print(f"wrote {RES / 'benchmarks.md'}")
     return 0
