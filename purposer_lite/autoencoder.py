@@ -22,7 +22,7 @@ from torch import nn
 
 from data_synth.checks import check_motion, check_sizes
 
-from .features import FEATURE_DIM, Normalizer, features_to_motion, motion_to_features
+from .features import FEATURE_DIM, FRAMES_PER_STEP, Normalizer, features_to_motion, motion_to_features
 from .quantizer import ProductQuantizer
 
 
@@ -33,7 +33,7 @@ class VQConfig:
     groups: int = 8          # G codebooks
     codes: int = 128         # K codes *per book*
     code_dim: int = 8        # D numbers per book and step
-    downsample: int = 2      # f = T / T' (the paper uses 2, Sec. 3.5)
+    downsample: int = FRAMES_PER_STEP   # f = T / T' (the paper uses 2, Sec. 3.5)
     beta: float = 0.25       # weight of the commitment term (VQ-VAE's value)
 
     def __post_init__(self):
@@ -121,6 +121,8 @@ class MotionVQ(nn.Module):
     def features(self, root, rot6d):
         """Normalised features ``(B, T, F)`` of a motion, with input checks."""
         root, rot6d = check_motion(root, rot6d, batched=True)
+        dev = self.quantizer.codebooks.device               # inputs follow the model (CPU tensors, CUDA model)
+        root, rot6d = root.to(dev), rot6d.to(dev)
         f = self.cfg.downsample
         if root.shape[1] < f or root.shape[1] % f:
             raise ValueError(f"clips must have a multiple of {f} frames (one latent step = {f} frames), "
@@ -156,6 +158,7 @@ class MotionVQ(nn.Module):
             raise ValueError(f"indices must be (B, T', {self.cfg.groups}) with B, T' >= 1, got {tuple(idx.shape)}")
         if idx.is_floating_point() or idx.is_complex() or idx.dtype == torch.bool:
             raise ValueError(f"indices must be integers, got {idx.dtype}")
+        idx = idx.to(self.quantizer.codebooks.device)
         return self.decoder(self.quantizer.lookup(idx))
 
     @torch.no_grad()

@@ -32,6 +32,8 @@ from data_synth.actions import ACTIONS
 from data_synth.scene import POINT_LABELS
 from data_synth.skeleton import NUM_JOINTS
 
+from .features import FRAMES_PER_STEP
+
 TARGET_DIM = NUM_JOINTS * 3
 COORDINATES = ("points", "path", "target", "goal")       # in metres; the other fields are labels, indices, a mask
 
@@ -172,7 +174,7 @@ def with_target_codes(cond: Conditions, vq, root: torch.Tensor, rot6d: torch.Ten
     return replace(cond, target_codes=torch.where(mask, codes[:, None], -1))   # (B, T', G), -1: no target
 
 
-def conditions_from_split(split: dict, steps: int, idx=None, factor: int = 2, vq=None) -> Conditions:
+def conditions_from_split(split: dict, steps: int, idx=None, factor: int = FRAMES_PER_STEP, vq=None) -> Conditions:
     """Training-time context of dataset clips: the ground-truth path, final pose and position.
 
     The path is the root XY at the last frame of each latent step; the target is the
@@ -213,7 +215,7 @@ class TargetSteps:
     ``split``: a dataset split (``joints (N, T, J, 3)``); ``codes (N, G)``: the final poses as
     indices, or None."""
 
-    def __init__(self, split: dict, steps: int, factor: int = 2, codes: torch.Tensor | None = None,
+    def __init__(self, split: dict, steps: int, factor: int = FRAMES_PER_STEP, codes: torch.Tensor | None = None,
                  p_step: float = 0.1, p_last: float = 0.9, p_only_last: float = 0.5):
         joints = split["joints"]
         if joints.shape[1] != steps * factor:

@@ -24,6 +24,8 @@ from data_synth.skeleton import NUM_JOINTS, forward_kinematics
 
 FEATURE_DIM = 3 + 6 * NUM_JOINTS
 
+FRAMES_PER_STEP = 2     # f = T / T': frames per latent step (the paper uses 2, Sec. 3.5); VQConfig.downsample's default
+
 
 def motion_to_features(root: torch.Tensor, rot6d: torch.Tensor) -> torch.Tensor:
     """``(B, T, 3), (B, T, J, 6) -> (B, T, F)`` raw (unnormalised) features."""

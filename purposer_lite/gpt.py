@@ -51,6 +51,7 @@ from data_synth.checks import check_sizes
 from data_synth.skeleton import JOINT_INDEX
 
 from .conditioning import TARGET_DIM, Conditions, PointNet
+from .features import FRAMES_PER_STEP
 
 FEET = [JOINT_INDEX["left_ankle"], JOINT_INDEX["right_ankle"]]
 ODO_DIM = 14      # odometry features per step: position, to the path, to the next target's pelvis and feet, the same per step left, steps to it, has one
@@ -429,7 +430,7 @@ class PurposerGPT(nn.Module):
 
 
 @torch.no_grad()
-def fit_odometry(idx: torch.Tensor, root: torch.Tensor, codes: int, factor: int = 2, ridge: float = 1.0) -> torch.Tensor:
+def fit_odometry(idx: torch.Tensor, root: torch.Tensor, codes: int, factor: int = FRAMES_PER_STEP, ridge: float = 1.0) -> torch.Tensor:
     """The displacement table ``(G, K, 2)`` of ``GPTConfig.odometry``: least squares (ridge ``ridge``) of
     each step's root displacement (m) on the one-hot indices of its G books, over clips ``idx (N, T', G)``
     with roots ``root (N, T, 3)`` (clip frame, the first frame at the origin)."""

@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import torch
 
+from .features import FRAMES_PER_STEP
+
 
 def _finite(name, x):
     if not torch.isfinite(x).all():
@@ -83,7 +85,7 @@ def contact(scene_sdf, points: torch.Tensor, threshold: float = CONTACT_M, objec
     return min_distance(scene_sdf, points, object_ids) < threshold
 
 
-def path_error(root: torch.Tensor, path: torch.Tensor, factor: int = 2) -> torch.Tensor:
+def path_error(root: torch.Tensor, path: torch.Tensor, factor: int = FRAMES_PER_STEP) -> torch.Tensor:
     """Mean XY distance (m) between the root at the end of each latent step and the path.
 
     ``root (B, T, 3)``, ``path (B, T', 2)`` -> ``(B,)``.
