@@ -7,7 +7,7 @@ import numbers
 
 import torch
 
-from .skeleton import JOINT_NAMES
+from .skeleton import NUM_JOINTS
 
 MAX_SEED = 2**32 - 1      # every generator we seed (numpy, torch) accepts 0..2^32-1
 
@@ -53,11 +53,10 @@ def check_motion(root, rot6d, what: str = "motion", batched: bool = False):
         root, rot6d = torch.as_tensor(root), torch.as_tensor(rot6d)
     except (TypeError, ValueError, RuntimeError) as e:
         raise ValueError(f"{what}: root and rot6d must be arrays of numbers ({e})") from None
-    if not (root.is_floating_point() or root.dtype in INT_DTYPES) or \
-            not (rot6d.is_floating_point() or rot6d.dtype in INT_DTYPES):
+    if any(a.is_complex() or a.dtype == torch.bool for a in (root, rot6d)):
         raise ValueError(f"{what}: root and rot6d must hold real numbers, got {root.dtype} and {rot6d.dtype}")
     root, rot6d = root.float(), rot6d.float()
-    J, lead = len(JOINT_NAMES), ("B, T" if batched else "T")
+    J, lead = NUM_JOINTS, ("B, T" if batched else "T")
     nd = 3 if batched else 2
     if root.ndim != nd or root.shape[-1] != 3 or rot6d.ndim != nd + 1 or rot6d.shape[-2:] != (J, 6) \
             or rot6d.shape[:-2] != root.shape[:-1]:
@@ -67,9 +66,7 @@ def check_motion(root, rot6d, what: str = "motion", batched: bool = False):
         raise ValueError(f"{what} is empty (0 frames)")
     for name, a in (("root", root), ("rot6d", rot6d)):
         if not torch.isfinite(a).all():
-            bad = (~torch.isfinite(a)).reshape(*a.shape[:nd - 1], -1).any(-1).reshape(-1).nonzero()[:, 0]
-            raise ValueError(f"{what}: {name} has NaN or inf values ({len(bad)} frames, the first at flat frame {int(bad[0])})")
+            bad = (~torch.isfinite(a)).flatten(nd - 1).any(-1)          # per frame (per clip and frame if batched)
+            raise ValueError(f"{what}: {name} has NaN or inf values in {int(bad.sum())} frames")
     return root, rot6d
 
-
-INT_DTYPES = (torch.int8, torch.int16, torch.int32, torch.int64, torch.uint8)

@@ -11,7 +11,7 @@ Layout of a dataset directory::
 Each clip is *canonicalised* (DESIGN.md data contract): the first-frame pelvis
 is above the origin and faces +x; its scene points are expressed in the same
 frame and cropped around the first frame (``scene_crop``). ``frame[i] = (x0, y0, yaw0)`` maps a clip's
-coordinates back to its world room (:func:`clip_to_world`).
+coordinates back to its world room (:func:`data_synth.frames.clip_to_world`).
 """
 from __future__ import annotations
 
@@ -30,7 +30,7 @@ from tqdm.auto import tqdm
 from .actions import ACTIONS, ActionError, generate_clip
 from .checks import check_seed
 from .files import atomic_write
-from .frames import clip_to_world, forward_yaw, rotate_xy, world_to_clip  # noqa: F401 (part of the data contract)
+from .frames import forward_yaw, rotate_xy, world_to_clip
 from .furniture import LABELS
 from .navigation import OccupancyGrid
 from .scene import POINT_LABELS, Scene, SceneConfig, generate_scene

@@ -5,7 +5,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from data_synth import ACTIONS, load_or_build  # noqa: E402
-from data_synth.dataset import clip_to_world  # noqa: E402
+from data_synth.frames import clip_to_world  # noqa: E402
 from data_synth.navigation import OccupancyGrid  # noqa: E402
 from data_synth.render import strobe  # noqa: E402
 from data_synth.viewer import top_view  # noqa: E402

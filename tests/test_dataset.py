@@ -6,7 +6,8 @@ import pytest
 import torch
 
 from data_synth import dataset
-from data_synth.dataset import DatasetConfig, DatasetError, clip_to_world, world_to_clip
+from data_synth.dataset import DatasetConfig, DatasetError
+from data_synth.frames import clip_to_world, world_to_clip
 from data_synth.rotations import rot6d_to_matrix
 from data_synth.skeleton import forward_kinematics
 

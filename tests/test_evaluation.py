@@ -7,7 +7,7 @@ import sys
 import pytest
 import torch
 
-from data_synth.dataset import clip_to_world
+from data_synth.frames import clip_to_world
 from data_synth.stats import body_surface_from_motion
 from purposer_lite import metrics, post_optim
 from purposer_lite.pose_prior import PosePriorConfig, PoseVAE, fd_static, load_pose_prior, pretrained_pose_prior

@@ -320,7 +320,7 @@ def test_move_target_and_seat_axis(debug_dataset):
     assert torch.allclose(m.goal - c.goal, torch.tensor([[0.1, -0.2]]))
     a = seat_axis(debug_dataset, "test", i)
     assert abs(float(a.norm()) - 1) < 1e-5
-    from data_synth.dataset import clip_to_world
+    from data_synth.frames import clip_to_world
     obj = debug_dataset.scene(int(d["scene_id"][i])).object(int(d["object_id"][i]))
     w = clip_to_world(torch.stack([torch.zeros(2), a]), d["frame"][i].tolist())
     assert np.allclose(w[1] - w[0], obj.surface_world("seat")[2], atol=1e-5)              # back in the room: the seat's axis
