@@ -106,7 +106,8 @@ def preset(name: str) -> DatasetConfig:
 # canonical frames
 
 
-def _canonicalise(clip, pts_world, labels_world, cfg: DatasetConfig, rng):
+def canonicalise(clip, pts_world, labels_world, cfg: DatasetConfig, rng):
+    """One clip (world coordinates) as a dataset record in its canonical frame, with its scene crop."""
     frame = np.array([clip.root[0, 0], clip.root[0, 1], forward_yaw(clip.rot6d[0, 0])])
     root = world_to_clip(clip.root, frame).astype(np.float32)
     joints = world_to_clip(clip.joints, frame).astype(np.float32)
@@ -164,7 +165,7 @@ def build_scene(args):
             clip = generate_clip(scene, grid, action, rng, cfg.frames)
         except ActionError:
             clip = generate_clip(scene, grid, "walk", rng, cfg.frames)   # the room lacks that object
-        rec = _canonicalise(clip, pts, labs, cfg, rng)
+        rec = canonicalise(clip, pts, labs, cfg, rng)
         rec.update(action=ACTIONS.index(clip.action), object_label=OBJECT_LABELS.index(clip.object_label),
                    object_id=clip.object_id, scene_id=scene_idx)
         out.append(rec)
@@ -296,10 +297,26 @@ def build(out: str | os.PathLike, config: DatasetConfig | str = "tiny", seed: in
             bar.update(len(results[-1][1]))
     bar.close()
     scenes = [dict(r[0], split="train" if r[0]["id"] < cfg.train_scenes else "test") for r in results]
+    records = {split: [c for r in results for c in r[1] if (r[0]["id"] < cfg.train_scenes) == (split == "train")]
+               for split in SPLITS}
+    write_dataset(out, records, scenes, cfg.to_dict(), seed, key, t0, workers)
+    return out
+
+
+def write_dataset(out, records: dict, scenes: list, config: dict, seed: int, config_hash: str, t0: float,
+                  workers: int = 1, **manifest_extra) -> Path:
+    """Write a dataset folder from clip records (``records[split]``: dicts of the :data:`SPLIT_KEYS`
+    as arrays) and scene descriptions (each with its ``split``). The manifest goes last, so a folder
+    whose writing stopped part-way is never taken for a dataset. Used by :func:`build` and by
+    ``purposer_lite.mocap`` (windows of real motion)."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "manifest.json").unlink(missing_ok=True)
     files = {}
     for split in SPLITS:
-        recs = [c for r in results for c in r[1] if (r[0]["id"] < cfg.train_scenes) == (split == "train")]
-        atomic_write(out / f"{split}.pt", lambda p, recs=recs: torch.save(_to_tensors(recs), p))
+        if not records.get(split):
+            raise DatasetError(f"cannot write {out}: the {split} split has no clips")
+        atomic_write(out / f"{split}.pt", lambda p, recs=records[split]: torch.save(_to_tensors(recs), p))
         files[f"{split}.pt"] = _sha256(out / f"{split}.pt")
     atomic_write(out / "scenes.json", lambda p: p.write_text(json.dumps(scenes)))
     files["scenes.json"] = _sha256(out / "scenes.json")
@@ -307,11 +324,10 @@ def build(out: str | os.PathLike, config: DatasetConfig | str = "tiny", seed: in
     build_seconds = time.perf_counter() - t0
     atomic_write(out / "build_info.json", lambda p: p.write_text(json.dumps(
         dict(build_seconds=round(build_seconds, 3), workers=workers, built_at=time.strftime("%Y-%m-%dT%H:%M:%S")))))
-    manifest = dict(version=DATA_VERSION, config=cfg.to_dict(), seed=seed, config_hash=key,
-                    clips={s: sum(1 for r in results for _ in r[1] if (r[0]["id"] < cfg.train_scenes) == (s == "train"))
-                           for s in SPLITS},
+    manifest = dict(version=DATA_VERSION, config=config, seed=seed, config_hash=config_hash,
+                    clips={s: len(records[s]) for s in SPLITS},
                     actions=list(ACTIONS), object_labels=list(OBJECT_LABELS), point_labels=list(POINT_LABELS),
-                    files=files, sizes=sizes)
+                    files=files, sizes=sizes, **manifest_extra)
     atomic_write(out / "manifest.json", lambda p: p.write_text(json.dumps(manifest, indent=1)))  # written last
     return out
 

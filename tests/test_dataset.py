@@ -62,14 +62,14 @@ def test_scene_crop_does_not_see_the_future(scene, grid):
     moved = dc_replace(clip, root=clip.root.copy(), joints=clip.joints.copy())
     moved.root[1:, :2] += 2.0
     moved.joints[1:, :, :2] += 2.0
-    a = dataset._canonicalise(clip, pts, labs, cfg, np.random.default_rng(5))
-    b = dataset._canonicalise(moved, pts, labs, cfg, np.random.default_rng(5))
+    a = dataset.canonicalise(clip, pts, labs, cfg, np.random.default_rng(5))
+    b = dataset.canonicalise(moved, pts, labs, cfg, np.random.default_rng(5))
     assert np.array_equal(a["points"], b["points"]) and np.array_equal(a["point_labels"], b["point_labels"])
     assert not np.allclose(a["root"], b["root"])                       # (the motion did change)
     # ...while moving the first frame moves the crop
     first = dc_replace(clip, root=clip.root.copy())
     first.root[0, :2] += 1.0
-    c = dataset._canonicalise(first, pts, labs, cfg, np.random.default_rng(5))
+    c = dataset.canonicalise(first, pts, labs, cfg, np.random.default_rng(5))
     assert not np.array_equal(a["points"], c["points"])
 
 

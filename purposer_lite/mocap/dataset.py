@@ -1,0 +1,157 @@
+"""Real motion as a dataset: windows of imported BVH takes, in the folder format that
+``data_synth.dataset.load``, ``bench vq --data DIR`` and the auto-encoder's training read.
+
+Each take stands on an empty floor: a furniture-free room sized to hold it (the scene points are its floor
+and walls). Its windows are cut every ``stride`` frames; the last ``test_fraction`` of each take's frames
+(at least one window long) gives the test windows, the rest the train windows, so no test frame is seen
+in training. Clips are labelled ``walk`` with no object (a BVH file carries no action label; the
+auto-encoder does not read labels). ``foot_contact`` marks a foot whose ankle is within 1 cm of its
+standing height and moves under 0.2 m/s.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from data_synth.actions import ACTIONS, Clip
+from data_synth.dataset import OBJECT_LABELS, SPLITS, DatasetConfig, canonicalise, write_dataset
+from data_synth.navigation import resample_path
+from data_synth.scene import Scene
+from data_synth.skeleton import ANKLE_HEIGHT, JOINT_INDEX
+
+from .retarget import FPS, ImportedMotion, import_bvh
+
+ROOM_MARGIN = 1.0          # metres of floor between the take's farthest pelvis position and a wall
+WALL_HEIGHT = 2.5
+ANKLES = (JOINT_INDEX["left_ankle"], JOINT_INDEX["right_ankle"])
+
+
+@dataclass(frozen=True)
+class WindowConfig:
+    frames: int = 64                # the tiny preset's clip length
+    stride: int = 8
+    test_fraction: float = 0.25
+    points_per_clip: int = 512
+    points_per_scene: int = 8192
+    crop_radius: float = 3.0
+
+    def validate(self):
+        for k in ("frames", "stride", "points_per_clip", "points_per_scene"):
+            v = getattr(self, k)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"{k} must be a positive integer, got {v!r}")
+        if self.frames < 8 or self.frames % 2:
+            raise ValueError(f"frames must be even and >= 8 (latent steps are 2 frames), got {self.frames}")
+        if not 0 < self.test_fraction < 1:
+            raise ValueError(f"test_fraction must be between 0 and 1, got {self.test_fraction}")
+
+
+def foot_contact(joints: np.ndarray, fps: int = FPS) -> np.ndarray:
+    """``(T, 2)`` bool: each ankle within 1 cm of its standing height and slower than 0.2 m/s."""
+    a = joints[:, ANKLES]                                              # (T, 2, 3)
+    v = np.zeros(a.shape[:2])
+    v[1:] = np.linalg.norm(np.diff(a[..., :2], axis=0), axis=-1) * fps
+    return (a[..., 2] < ANKLE_HEIGHT + 0.01) & (v < 0.2)
+
+
+def empty_room(motion: ImportedMotion, scene_id: int):
+    """A furniture-free room around the take, and the take moved into it: ``(scene, root, joints)``."""
+    xy = motion.root[:, :2].double().numpy()
+    lo, hi = xy.min(0) - ROOM_MARGIN, xy.max(0) + ROOM_MARGIN
+    size = np.maximum(hi - lo, 2.0)
+    shift = np.r_[-lo + (size - (hi - lo)) / 2, 0.0]
+    return Scene(scene_id, (float(size[0]), float(size[1])), WALL_HEIGHT, []), shift
+
+
+def windows(n_frames: int, cfg: WindowConfig) -> dict:
+    """``{split: [start frames]}`` of the windows of a take of ``n_frames`` frames."""
+    if n_frames < 2 * cfg.frames:
+        raise ValueError(f"a take of {n_frames} frames gives fewer than two windows of {cfg.frames} frames "
+                         f"(one to train on, one to test); it needs at least {2 * cfg.frames} frames at {FPS} fps")
+    n_test = max(cfg.frames, int(round(cfg.test_fraction * n_frames)))
+    cut = n_frames - n_test
+    train = list(range(0, cut - cfg.frames + 1, cfg.stride))
+    test = list(range(cut, n_frames - cfg.frames + 1, max(1, cfg.stride // 2)))
+    return dict(train=train, test=test)
+
+
+def window_records(motion: ImportedMotion, scene_id: int, cfg: WindowConfig, seed: int = 0):
+    """The take's windows as dataset records ``{split: [record]}`` and its room description."""
+    scene, shift = empty_room(motion, scene_id)
+    root = motion.root.double().numpy() + shift
+    joints = motion.joints.double().numpy() + shift
+    rot6d = motion.rot6d.numpy()
+    contact = foot_contact(joints)
+    pts, labs = scene.point_cloud(cfg.points_per_scene, seed=seed)
+    pts, labs = pts.numpy().astype(np.float64), labs.numpy()
+    crop = DatasetConfig(name="mocap", frames=cfg.frames, points_per_clip=cfg.points_per_clip,
+                         crop_radius=cfg.crop_radius)
+    out = {}
+    for split, starts in windows(len(root), cfg).items():
+        recs = []
+        for k, s in enumerate(starts):
+            sl = slice(s, s + cfg.frames)
+            clip = Clip(scene_id, "walk", -1, "none", root[sl].astype(np.float32), rot6d[sl], joints[sl],
+                        resample_path(root[sl, :2], cfg.frames).astype(np.float32), contact[sl],
+                        np.zeros(cfg.frames, bool))
+            rec = canonicalise(clip, pts, labs, crop, np.random.default_rng([seed, scene_id, k, split == "test"]))
+            rec.update(action=ACTIONS.index("walk"), object_label=OBJECT_LABELS.index("none"), object_id=-1,
+                       scene_id=scene_id)
+            recs.append(rec)
+        out[split] = recs
+    return out, scene.to_dict()
+
+
+def _digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+
+
+def bvh_files(inputs) -> list:
+    """The BVH files named by ``inputs`` (files, or folders searched recursively), sorted; an error for a
+    path that does not exist or a folder with none."""
+    files = []
+    for p in map(Path, inputs):
+        if p.is_dir():
+            found = sorted(q for q in p.rglob("*") if q.suffix.lower() == ".bvh")
+            if not found:
+                raise FileNotFoundError(f"{p} holds no .bvh file")
+            files += found
+        elif p.is_file():
+            files.append(p)
+        else:
+            raise FileNotFoundError(f"no such file or folder: {p}")
+    if not files:
+        raise ValueError("no BVH file given")
+    return sorted(set(files))
+
+
+def import_dataset(inputs, out: str | os.PathLike, cfg: WindowConfig = WindowConfig(), joint_map=None,
+                   seed: int = 0, progress: bool = True) -> Path:
+    """Import every BVH file of ``inputs`` and write their windows to the dataset folder ``out``."""
+    from tqdm.auto import tqdm
+
+    cfg.validate()
+    files = bvh_files(inputs)
+    t0 = time.perf_counter()
+    records = {s: [] for s in SPLITS}
+    scenes, sources = [], []
+    for i, f in enumerate(tqdm(files, desc="importing", unit="file", disable=not progress)):
+        motion = import_bvh(f, joint_map=joint_map)
+        recs, scene = window_records(motion, i, cfg, seed)
+        for s in SPLITS:
+            records[s] += recs[s]
+        scenes.append(dict(scene, split="train"))     # one room holds train and test windows of its take
+        sources.append(dict(file=str(f), sha256=_digest(f), frames=motion.frames, joint_map=motion.info["joint_map"],
+                            train_windows=len(recs["train"]), test_windows=len(recs["test"])))
+    config = dict(name="mocap", frames=cfg.frames, stride=cfg.stride, test_fraction=cfg.test_fraction,
+                  points_per_clip=cfg.points_per_clip, points_per_scene=cfg.points_per_scene,
+                  crop_radius=cfg.crop_radius, joint_map=joint_map if not isinstance(joint_map, dict) else "custom",
+                  sources=[s["sha256"] for s in sources])
+    key = hashlib.sha256(json.dumps(dict(config=config, seed=seed), sort_keys=True).encode()).hexdigest()[:16]
+    return write_dataset(out, records, scenes, config, seed, key, t0, sources=sources)
