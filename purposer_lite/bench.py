@@ -4,6 +4,7 @@
     python -m purposer_lite.bench gpt --data DIR --json      # stage 2: both configurations, sampled metrics
     python -m purposer_lite.bench sample --json              # KV-cache speed
     python -m purposer_lite.bench long --json                # long-term chains: per-segment errors
+    python -m purposer_lite.bench mocap --bvh FILE --json    # real motion: retargeting, the auto-encoder on it
 """
 from __future__ import annotations
 
@@ -39,6 +40,45 @@ def bench_vq(args) -> dict:
                 codes_used_frac=[round(u, 3) for u in ev["codes_used_frac"]],
                 dead_code_resets=info["dead_code_resets"], device=str(next(model.parameters()).device),
                 threads=torch.get_num_threads(), checkpoint=info["path"])
+
+
+def bench_mocap(args) -> dict:
+    """Import a BVH take, measure the retargeting, and the tiny auto-encoder (trained on synthetic motion)
+    reconstructing its windows, before and after a short fine-tune on the take's train windows."""
+    import time
+
+    from data_synth.dataset import load_or_build
+
+    from .metrics import foot_skate
+    from .mocap.dataset import WindowConfig, take_splits
+    from .mocap.retarget import import_bvh, retarget_error
+    from .train_vq import evaluate_vq, finetune_vq, pretrained_vq
+
+    t0 = time.perf_counter()
+    motion = import_bvh(args.bvh, joint_map=args.map)
+    import_s = time.perf_counter() - t0
+    rt = retarget_error(motion)
+    splits = take_splits(motion, WindowConfig(), seed=args.seed)
+    vq, vinfo = pretrained_vq(load_or_build("tiny", progress=not args.json), progress=not args.json)
+    every = {k: torch.cat([splits["train"][k], splits["test"][k]]) for k in ("root", "rot6d", "joints")}
+    before_all, before_test = evaluate_vq(vq, every), evaluate_vq(vq, splits["test"])
+    t1 = time.perf_counter()
+    tuned, info = finetune_vq(vq, splits["train"], steps=args.finetune_steps, seed=args.seed, progress=not args.json)
+    finetune_s = time.perf_counter() - t1
+    after_test, after_train = evaluate_vq(tuned, splits["test"]), evaluate_vq(tuned, splits["train"])
+    return dict(file=str(args.bvh), joint_map=motion.info["joint_map"], source_fps=motion.info["source_fps"],
+                frames=motion.frames, seconds=motion.info["seconds"], import_seconds=round(import_s, 3),
+                retarget_err_cm=round(rt["retarget_err_cm"], 3), bone_dir_err_deg=round(rt["bone_dir_err_deg"], 4),
+                retarget_per_joint_cm=rt["per_joint_cm"], foot_skate=round(foot_skate(motion.joints[None]), 4),
+                windows=dict(train=len(splits["train"]["root"]), test=len(splits["test"]["root"]), frames=64),
+                mpjpe_cm=round(before_all["mpjpe_cm"], 3), mpjpe_cm_test_windows=round(before_test["mpjpe_cm"], 3),
+                mpjpe_cm_finetuned=round(after_test["mpjpe_cm"], 3),
+                mpjpe_cm_finetuned_train_windows=round(after_train["mpjpe_cm"], 3),
+                finetune=dict(steps=args.finetune_steps, batch_size=32, lr=3e-3, normaliser="refitted to the take",
+                              seconds=round(finetune_s, 2),
+                              on="the take's train windows (its first 75% of frames)",
+                              measured_on="its test windows (the last 25%)"),
+                vq_checkpoint=vinfo["path"], threads=torch.get_num_threads())
 
 
 def bench_gpt(args) -> dict:
@@ -204,12 +244,18 @@ def main(argv=None) -> int:
     lp.add_argument("--candidates", type=positive_int, default=4, help="samples per clip, the best one is kept (LongTermConfig)")
     lp.add_argument("--seed", type=seed_arg, default=0)
     lp.add_argument("--json", action="store_true")
+    mp = sub.add_parser("mocap", help="import a BVH take: retargeting error, foot skating, the tiny auto-encoder on it")
+    mp.add_argument("--bvh", required=True, help="a BVH file (e.g. ../shared/mocap/cmu_131_02.bvh)")
+    mp.add_argument("--map", default=None, help="joint-name map (default: the built-in map that fits the file)")
+    mp.add_argument("--finetune-steps", type=positive_int, default=300, help="fine-tuning steps on the take's train windows")
+    mp.add_argument("--seed", type=seed_arg, default=0)
+    mp.add_argument("--json", action="store_true")
     a = p.parse_args(argv)
     from data_synth.dataset import DatasetError
 
     from .checkpoint import CheckpointError
     try:
-        out = {"vq": bench_vq, "gpt": bench_gpt, "sample": bench_sample, "long": bench_long}[a.cmd](a)
+        out = {"vq": bench_vq, "gpt": bench_gpt, "sample": bench_sample, "long": bench_long, "mocap": bench_mocap}[a.cmd](a)
     except (DatasetError, CheckpointError, ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1

@@ -40,16 +40,17 @@ def vq_losses(model: MotionVQ, x, root, joints, w_pos: float):
 
 
 def train_vq(model: MotionVQ, split: dict, cfg: VQTrainConfig = VQTrainConfig(), device=None, on_step=None,
-             progress: bool = True) -> dict:
+             progress: bool = True, fit_normalizer: bool = True) -> dict:
     """Train ``model`` on a dataset split (``ds.train``). Returns a summary dict.
 
     ``on_step(step, losses)`` is called after every step (a notebook draws a live curve with it).
-    The normaliser is fitted on this split first.
+    The normaliser is fitted on this split first (``fit_normalizer=False`` keeps the model's: fine-tuning).
     """
     device = torch.device(device) if device is not None else default_device()
     torch.manual_seed(cfg.seed)
     feats = motion_to_features(split["root"], split["rot6d"])
-    model.normalizer.fit(feats)
+    if fit_normalizer:
+        model.normalizer.fit(feats)
     model.to(device).train()
     x_all, root_all, joints_all = model.normalizer(feats.to(device)), split["root"].to(device), split["joints"].to(device)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=0.0)
@@ -100,6 +101,25 @@ def evaluate_vq(model: MotionVQ, split: dict, batch_size: int = 256) -> dict:
     return dict(mpjpe_cm=100 * err_j / n, root_err_cm=100 * err_r / n,
                 perplexity_per_book=ProductQuantizer.perplexity(idx, K).tolist(),
                 codes_used_frac=ProductQuantizer.usage_fraction(idx, K).tolist())
+
+
+def finetune_vq(model: MotionVQ, split: dict, steps: int = 300, lr: float = 3e-3, seed: int = 0,
+                refit_normalizer: bool = True, progress: bool = True, on_step=None):
+    """A copy of ``model`` trained ``steps`` more steps on ``split``; ``model`` itself is left as it was.
+    Returns ``(copy, info)``.
+
+    The normaliser is refitted to ``split`` by default: real motion moves joints that synthetic motion
+    keeps almost still, and their features, divided by the synthetic data's tiny spread, swamp the loss
+    (on the CMU take of ``bench mocap``: 300 steps reach 4.9 cm on held-out windows with a refitted
+    normaliser, 27 cm with the synthetic one). No dead-code resets: the codebooks are kept.
+    """
+    import copy
+
+    tuned = copy.deepcopy(model)
+    cfg = VQTrainConfig(steps=steps, lr=lr, reset_every=0, seed=seed)
+    info = train_vq(tuned, split, cfg, device=next(model.parameters()).device, on_step=on_step,
+                    progress=progress, fit_normalizer=refit_normalizer)
+    return tuned, info
 
 
 def load_vq(path, config: VQConfig | None = None) -> MotionVQ:

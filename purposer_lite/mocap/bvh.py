@@ -295,8 +295,10 @@ def read_bvh(path: str | os.PathLike) -> BVH:
         if len(rows) == n_frames:
             raise BVHError(path, i + 1, f"more frames than the {n_frames} the header declares")
         if len(toks) != n_chan:
+            last = not any(line.strip() for line in lines[i + 1:])
             raise BVHError(path, i + 1, f"frame {len(rows)} has {len(toks)} values; the hierarchy declares "
-                                        f"{n_chan} channels")
+                                        f"{n_chan} channels" + ("; the file ends inside this frame (truncated?)"
+                                                                if last and len(toks) < n_chan else ""))
         try:
             row = np.array(toks, dtype=float)
         except ValueError:

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from data_synth.actions import ACTIONS, Clip
-from data_synth.dataset import OBJECT_LABELS, SPLITS, DatasetConfig, canonicalise, write_dataset
+from data_synth.dataset import OBJECT_LABELS, SPLITS, DatasetConfig, canonicalise, records_to_tensors, write_dataset
 from data_synth.navigation import resample_path
 from data_synth.scene import Scene
 from data_synth.skeleton import ANKLE_HEIGHT, JOINT_INDEX
@@ -106,6 +106,13 @@ def window_records(motion: ImportedMotion, scene_id: int, cfg: WindowConfig, see
             recs.append(rec)
         out[split] = recs
     return out, scene.to_dict()
+
+
+def take_splits(motion: ImportedMotion, cfg: WindowConfig = WindowConfig(), seed: int = 0) -> dict:
+    """The take's train and test windows as split tensors (what ``ds.train`` / ``ds.test`` hold)."""
+    cfg.validate()
+    recs, _ = window_records(motion, 0, cfg, seed)
+    return {s: records_to_tensors(recs[s]) for s in SPLITS}
 
 
 def _digest(path: Path) -> str:

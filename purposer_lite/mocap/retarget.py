@@ -359,11 +359,17 @@ def import_bvh(path: str | os.PathLike, joint_map=None, up: str = "auto", floor:
 
 def retarget_error(motion: ImportedMotion) -> dict:
     """How far our joints are from the scaled source's: ``retarget_err_cm`` (mean over frames and matched
-    joints) and ``per_joint_cm``."""
+    joints; it comes from the two skeletons' proportions, since bone lengths change), ``per_joint_cm``, and
+    ``bone_dir_err_deg``: the mean angle between our bones and the source's (what retargeting keeps)."""
     ok = ~torch.isnan(motion.source[0, :, 0])
     d = (motion.joints - motion.source).norm(dim=-1)[:, ok]          # (T, matched)
     names = [n for n, k in zip(JOINT_NAMES, ok.tolist()) if k]
-    return dict(retarget_err_cm=100 * float(d.mean()),
+    # bones whose two ends are both matched: the angle between our bone and the source's
+    bones = [(PARENTS[c], c) for c in range(1, NUM_JOINTS) if ok[c] and ok[PARENTS[c]]]
+    ours = torch.stack([motion.joints[:, c] - motion.joints[:, p] for p, c in bones], 1)
+    theirs = torch.stack([motion.source[:, c] - motion.source[:, p] for p, c in bones], 1)
+    cos = torch.nn.functional.cosine_similarity(ours.double(), theirs.double(), dim=-1).clamp(-1, 1)
+    return dict(retarget_err_cm=100 * float(d.mean()), bone_dir_err_deg=float(torch.rad2deg(torch.acos(cos)).mean()),
                 per_joint_cm={n: round(100 * float(v), 2) for n, v in zip(names, d.mean(0))})
 
 

@@ -1,0 +1,471 @@
+"""BVH in and out (purposer_lite.mocap): the format, retargeting onto our body, resampling, bad files.
+
+Every BVH here is written by the test itself (a user's clone has no ../shared/mocap)."""
+import json
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from data_synth.dataset import load
+from data_synth.skeleton import JOINT_INDEX, NUM_JOINTS, forward_kinematics
+from purposer_lite.mocap import (BVHError, RetargetError, export_bvh, import_bvh, read_bvh, retarget_error, to_bvh,
+                                 write_bvh)
+from purposer_lite.mocap.bvh import ORDERS, euler_to_matrix, matrix_to_euler
+from purposer_lite.mocap.dataset import WindowConfig, take_splits, windows
+
+
+@pytest.fixture(scope="module")
+def clip(debug_dataset):
+    """A dataset clip with some motion in it (the one whose pelvis travels farthest)."""
+    d = debug_dataset.train
+    far = (d["root"][:, -1, :2] - d["root"][:, 0, :2]).norm(dim=-1).argmax()
+    return d["root"][far], d["rot6d"][far], d["joints"][far]
+
+
+def three_joint_bvh(order="ZXY", angles=((30.0, 0.0, 0.0), (0.0, 90.0, 0.0)), fps=30, frames=2):
+    """Root at (1, 2, 3) with a child 1 unit along +y and a grandchild 1 unit along +x."""
+    ch = " ".join(f"{a}rotation" for a in order)
+    rows = []
+    for f in range(frames):
+        a, b = angles
+        rows.append(" ".join(map(str, [1, 2, 3, *a, *b, 0, 0, 0])))
+    return (f"HIERARCHY\nROOT A\n{{\n\tOFFSET 0 0 0\n\tCHANNELS 6 Xposition Yposition Zposition {ch}\n"
+            f"\tJOINT B\n\t{{\n\t\tOFFSET 0 1 0\n\t\tCHANNELS 3 {ch}\n"
+            f"\t\tJOINT C\n\t\t{{\n\t\t\tOFFSET 1 0 0\n\t\t\tCHANNELS 3 {ch}\n"
+            f"\t\t\tEnd Site\n\t\t\t{{\n\t\t\t\tOFFSET 0 0 1\n\t\t\t}}\n\t\t}}\n\t}}\n}}\n"
+            f"MOTION\nFrames: {frames}\nFrame Time: {1 / fps}\n" + "\n".join(rows) + "\n")
+
+
+# --- the format -------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("order", ORDERS)
+def test_euler_angles_match_scipy_intrinsic_and_invert(order):
+    R = Rotation.random(200, random_state=1).as_matrix()
+    e = matrix_to_euler(R, order)
+    np.testing.assert_allclose(euler_to_matrix(e, order), R, atol=1e-12)
+    np.testing.assert_allclose(Rotation.from_euler(order, e, degrees=True).as_matrix(), R, atol=1e-12)
+    lock = euler_to_matrix(np.array([[20.0, 90.0, 35.0]]), order)         # gimbal lock: still exact
+    np.testing.assert_allclose(euler_to_matrix(matrix_to_euler(lock, order), order), lock, atol=1e-9)
+
+
+def test_three_joint_forward_kinematics_known_answer(tmp_path):
+    p = tmp_path / "three.bvh"
+    p.write_text(three_joint_bvh("ZXY", angles=((90.0, 0.0, 0.0), (0.0, 0.0, 90.0))))
+    b = read_bvh(p)
+    assert b.names == ["A", "B", "C"] and b.parents == [-1, 0, 1] and b.frames == 2
+    assert b.fps == pytest.approx(30)
+    P, G = b.forward_kinematics()
+    # A turns 90 degrees about z: B (1 along +y) goes to -x; B turns 90 about y (in A's turned frame):
+    # C's offset +x -> -z locally, then A's z-turn leaves z alone
+    np.testing.assert_allclose(P[0], [[1, 2, 3], [0, 2, 3], [0, 2, 2]], atol=1e-12)
+    np.testing.assert_allclose(G[0, 2], euler_to_matrix(np.array([90.0, 0, 0]), "ZXY")
+                               @ euler_to_matrix(np.array([0, 0, 90.0]), "ZXY"), atol=1e-12)
+    assert 2 in b.end_sites and np.allclose(b.end_sites[2], [0, 0, 1])
+
+
+@pytest.mark.parametrize("order", ORDERS)
+def test_every_channel_order_reads_back_the_same_motion(tmp_path, clip, order):
+    root, rot6d, joints = clip
+    export_bvh(tmp_path / "m.bvh", root, rot6d, order=order)
+    text = (tmp_path / "m.bvh").read_text()
+    assert f"CHANNELS 3 {' '.join(a + 'rotation' for a in order)}" in text
+    back = import_bvh(tmp_path / "m.bvh", floor="keep")
+    assert (back.joints - joints).norm(dim=-1).max() < 1e-4
+
+
+def test_position_channels_on_every_joint_replace_the_offsets(tmp_path):
+    text = three_joint_bvh().replace("CHANNELS 3 Z", "CHANNELS 6 Xposition Yposition Zposition Z")
+    text = "\n".join(line if not line[:1].isdigit() else " ".join(line.split()[:6] + ["0", "5", "0"] +
+                     line.split()[6:9] + ["7", "0", "0"] + line.split()[9:]) for line in text.splitlines())
+    p = tmp_path / "pos.bvh"
+    p.write_text(text)
+    b = read_bvh(p)
+    R, t = b.local_transforms()
+    np.testing.assert_allclose(t[0, 1], [0, 5, 0])
+    np.testing.assert_allclose(t[0, 2], [7, 0, 0])
+
+
+# --- round trips ----------------------------------------------------------------------------------
+
+
+def test_export_import_round_trip_every_joint_within_1e4_m(tmp_path, clip):
+    root, rot6d, joints = clip
+    path = export_bvh(tmp_path / "clip.bvh", root, rot6d)
+    back = import_bvh(path, floor="keep")
+    assert back.info["joint_map"] == "mixamo" and back.frames == len(root)
+    assert back.info["scale_m_per_unit"] == pytest.approx(1.0, abs=1e-6)
+    assert (back.joints - joints).norm(dim=-1).max() < 1e-4
+    assert (back.root - root).norm(dim=-1).max() < 1e-4
+    # the rotations come back too, end joints included (not only the positions)
+    assert (back.rot6d - rot6d).abs().max() < 1e-4
+    # a dataset clip stands on the floor: putting the feet on z = 0 changes it by under a centimetre
+    assert (import_bvh(path).joints - joints).norm(dim=-1).max() < 0.01
+    assert retarget_error(back)["retarget_err_cm"] < 1e-2
+
+
+def test_export_is_blender_style_bvh(tmp_path, clip):
+    root, rot6d, _ = clip
+    text = export_bvh(tmp_path / "x.bvh", root, rot6d).read_text()
+    lines = text.splitlines()
+    assert lines[:2] == ["HIERARCHY", "ROOT Hips"]
+    assert "CHANNELS 6 Xposition Yposition Zposition Zrotation Yrotation Xrotation" in text
+    assert lines[lines.index("MOTION") + 2] == "Frame Time: 0.03333333333"
+    assert text.count("JOINT ") == NUM_JOINTS - 1 and "LeftUpLeg" in text and "RightHand" in text
+    b = read_bvh(tmp_path / "x.bvh")
+    # y up: the rest pose's head is above the hips along +y
+    rest = b.rest_positions()
+    assert rest[b.names.index("Head"), 1] > 0.5
+
+
+def test_units_and_up_axis_do_not_change_the_motion(tmp_path, clip):
+    root, rot6d, joints = clip
+    cm = to_bvh(root, rot6d)
+    cm.offsets = cm.offsets * 100
+    cm.values[:, :3] *= 100
+    write_bvh(tmp_path / "cm.bvh", cm)
+    a = import_bvh(tmp_path / "cm.bvh", floor="keep")
+    assert a.info["scale_m_per_unit"] == pytest.approx(0.01, rel=1e-6)
+    assert (a.joints - joints).norm(dim=-1).max() < 1e-4
+    # the same take z-up: the whole world turned by +90 degrees about x (file y -> z), so every offset and
+    # root position turns and every local rotation is conjugated
+    T = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])
+    zup = to_bvh(root, rot6d)
+    zup.offsets = zup.offsets @ T.T
+    zup.values[:, :3] = zup.values[:, :3] @ T.T
+    for j in range(NUM_JOINTS):
+        c = zup.columns(j)[-3:]
+        zup.values[:, c] = matrix_to_euler(T @ euler_to_matrix(zup.values[:, c], "ZYX") @ T.T, "ZYX")
+    write_bvh(tmp_path / "zup.bvh", zup)
+    z = import_bvh(tmp_path / "zup.bvh", floor="keep")
+    assert z.info["up"] == "z"
+    # a z-up file keeps its axes: its forward (our x) is the y-up file's -y, i.e. the motion turned -90 deg
+    turn = torch.tensor([[0.0, 1, 0], [-1, 0, 0], [0, 0, 1]])
+    assert (z.joints - joints @ turn.T).norm(dim=-1).max() < 1e-4
+
+
+# --- resampling ----------------------------------------------------------------------------------
+
+
+def moving_bvh(fps, seconds):
+    """The exported skeleton with its root sliding along +z at 1 unit/s and its left knee bending at 90 deg/s."""
+    n = int(round(seconds * fps)) + 1
+    t = np.arange(n) / fps
+    b = to_bvh(torch.zeros(2, 3), torch.tensor([1.0, 0, 0, 0, 1, 0]).expand(2, NUM_JOINTS, 6))
+    vals = np.zeros((n, b.values.shape[1]))
+    vals[:, 2] = t                                   # Zposition
+    knee = b.columns(b.names.index("LeftLeg"))
+    vals[:, knee[2]] = 90 * t                        # Xrotation (ZYX order: the last channel)
+    b.values, b.frame_time = vals, 1.0 / fps
+    return b, t
+
+
+@pytest.mark.parametrize("fps_in", [120, 50])
+def test_resampling_to_30_fps(tmp_path, fps_in):
+    b, _ = moving_bvh(fps_in, 1.0)
+    write_bvh(tmp_path / "m.bvh", b)
+    m = import_bvh(tmp_path / "m.bvh", floor="keep")
+    assert m.frames == 31 and m.info["source_fps"] == pytest.approx(fps_in)
+    t = np.arange(31) / 30
+    np.testing.assert_allclose(m.root[:, 0].numpy(), t, atol=1e-5)       # file +z is our +x
+    # the knee angle at each 30 fps frame: the angle between thigh and shin
+    hip, knee, ankle = (m.joints[:, JOINT_INDEX[n]] for n in ("left_hip", "left_knee", "left_ankle"))
+    cos = torch.nn.functional.cosine_similarity(knee - hip, ankle - knee, dim=-1).clamp(-1, 1)
+    np.testing.assert_allclose(np.degrees(np.arccos(cos.numpy())), 90 * t, atol=1e-2)
+
+
+# --- maps ----------------------------------------------------------------------------------------
+
+
+def test_mixamo_prefix_and_a_custom_map(tmp_path, clip):
+    root, rot6d, joints = clip
+    b = to_bvh(root, rot6d)
+    b.names = [f"mixamorig:{n}" for n in b.names]
+    write_bvh(tmp_path / "p.bvh", b)
+    assert (import_bvh(tmp_path / "p.bvh", floor="keep").joints - joints).norm(dim=-1).max() < 1e-4
+    b.names = [f"j{i}" for i in range(NUM_JOINTS)]
+    write_bvh(tmp_path / "c.bvh", b)
+    from data_synth.skeleton import JOINT_NAMES
+    custom = {n: f"j{i}" for i, n in enumerate(JOINT_NAMES)}
+    assert (import_bvh(tmp_path / "c.bvh", joint_map=custom, floor="keep").joints - joints).norm(dim=-1).max() < 1e-4
+    with pytest.raises(RetargetError, match="not mapped|cannot place"):
+        import_bvh(tmp_path / "c.bvh")                # no built-in map fits j0, j1, ...
+    with pytest.raises(RetargetError, match="does not have: \\['tail'\\]"):
+        import_bvh(tmp_path / "c.bvh", joint_map=dict(custom, tail="j3"))
+    with pytest.raises(RetargetError, match="unknown joint map 'smpl'"):
+        import_bvh(tmp_path / "c.bvh", joint_map="smpl")
+
+
+def test_cmu_style_take_with_no_collar_retargets(tmp_path):
+    """A small CMU-named skeleton (bvh11 naming: lowerback, Chest, Chest2, zero-length collars), arms down
+    in its rest pose, in CMU's own units: the body stands, bones keep their directions."""
+    text = CMU_LIKE
+    p = tmp_path / "cmu.bvh"
+    p.write_text(text)
+    m = import_bvh(p)
+    assert m.info["joint_map"] == "cmu_bvh11" and m.info["up"] == "y"
+    assert set(m.info["unmatched"]) == {"left_collar", "right_collar"}
+    err = retarget_error(m)
+    assert err["bone_dir_err_deg"] < 5
+    # the rest pose (frame 0) stands upright with the arms hanging: wrists below the shoulders
+    j = m.joints[0]
+    assert j[JOINT_INDEX["head"], 2] > 1.4 and j[JOINT_INDEX["left_wrist"], 2] < j[JOINT_INDEX["left_shoulder"], 2] - 0.3
+    assert j[[JOINT_INDEX["left_ankle"], JOINT_INDEX["right_ankle"]], 2].min() == pytest.approx(0.08, abs=0.01)
+
+
+# --- bad files -----------------------------------------------------------------------------------
+
+
+def _bad(tmp_path, text, name="bad.bvh"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize("edit, line, what", [
+    (lambda t: t[:-20], 25, "the file ends inside this frame (truncated?)"),          # cut mid-frame
+    (lambda t: t.rsplit("\n", 2)[0] + "\n", None, "declares 2 frames, the file has 1"),
+    (lambda t: t.replace("CHANNELS 3 ZXY".replace("ZXY", "Zrotation Xrotation Yrotation"),
+                         "CHANNELS 4 Zrotation Xrotation Yrotation", 1), 9, "declares 4 channels but names 3"),
+    (lambda t: t.replace("1 2 3 ", "1 2 x3 ", 1), 24, "'x3' is not a number"),
+    (lambda t: t.replace("1 2 3 ", "1 2 nan ", 1), 24, "value 2 (joint 'A' Zposition) is nan"),
+    (lambda t: t.replace("1 2 3 ", "1 2 ", 1), 24, "frame 0 has 11 values; the hierarchy declares 12"),
+    (lambda t: t.replace("OFFSET 0 1 0", "OFFSET 0 1"), 8, "OFFSET needs 3 numbers, found 2"),
+    (lambda t: t.replace("Frames: 2", "Frames: two"), 22, "frame count 'two' is not an integer"),
+    (lambda t: t.replace("Frame Time: ", "Frame Time: -"), 23, "frame time must be positive"),
+    (lambda t: t.replace("JOINT B", "BONE B"), 6, "unexpected 'BONE'"),
+    (lambda t: "MOTION\n" + t, 1, "starts with HIERARCHY"),
+])
+def test_malformed_files_name_the_file_line_and_fault(tmp_path, edit, line, what):
+    p = _bad(tmp_path, edit(three_joint_bvh()))
+    with pytest.raises(BVHError) as e:
+        read_bvh(p)
+    msg = str(e.value)
+    assert str(p) in msg and what in msg
+    if line is not None:
+        assert f"line {line}:" in msg and e.value.line == line
+
+
+def test_missing_file_and_a_joint_the_map_needs(tmp_path, clip):
+    with pytest.raises(BVHError, match="nope.bvh: cannot be read"):
+        read_bvh(tmp_path / "nope.bvh")
+    root, rot6d, _ = clip
+    text = to_bvh(root, rot6d)
+    text.names[text.names.index("LeftForeArm")] = "LeftElbowThing"
+    write_bvh(tmp_path / "noelbow.bvh", text)
+    with pytest.raises(RetargetError) as e:
+        import_bvh(tmp_path / "noelbow.bvh", joint_map="mixamo")
+    msg = str(e.value)
+    assert "noelbow.bvh" in msg and "left_elbow <- LeftForeArm" in msg and "LeftElbowThing" in msg
+    with pytest.raises(ValueError, match="up must be"):
+        import_bvh(tmp_path / "noelbow.bvh", up="x")
+    with pytest.raises(ValueError, match="order must be one of"):
+        to_bvh(root, rot6d, order="XXY")
+    with pytest.raises(ValueError, match="NaN|finite"):
+        to_bvh(root * float("nan"), rot6d)
+
+
+# --- a dataset from real files --------------------------------------------------------------------
+
+
+def test_import_cli_writes_a_dataset_the_trainers_read(tmp_path, clip):
+    from purposer_lite.mocap.__main__ import main
+
+    root, rot6d, _ = clip
+    long_root = torch.cat([root + torch.tensor([0.02 * i, 0, 0]) for i in range(3)])     # 3 x 64 frames
+    long_rot = rot6d.repeat(3, 1, 1)
+    export_bvh(tmp_path / "takes" / "a.bvh", long_root, long_rot)
+    export_bvh(tmp_path / "takes" / "sub" / "b.bvh", long_root.flip(0), long_rot.flip(0))
+    assert main(["import", str(tmp_path / "takes"), "--out", str(tmp_path / "ds"), "--stride", "16"]) == 0
+    ds = load(tmp_path / "ds", verify=True)
+    man = json.loads((tmp_path / "ds" / "manifest.json").read_text())
+    assert [s["file"].rsplit("/", 1)[-1] for s in man["sources"]] == ["a.bvh", "b.bvh"]
+    w = windows(192, WindowConfig(stride=16))
+    assert len(ds.train["root"]) == 2 * len(w["train"]) and len(ds.test["root"]) == 2 * len(w["test"])
+    # test windows start after the last train window ends: no frame is in both
+    assert min(w["test"]) >= max(w["train"]) + 64
+    # canonical: each window starts at the origin facing +x, and FK of its rotations gives its joints
+    assert ds.train["root"][:, 0, :2].abs().max() < 1e-5
+    from purposer_lite.features import motion_joints
+    assert (motion_joints(ds.train["root"], ds.train["rot6d"]) - ds.train["joints"]).norm(dim=-1).max() < 1e-4
+    assert ds.manifest["config"]["frames"] == 64 and ds.frames == 64
+    # an empty floor: the scene has no furniture
+    assert ds.scene(0).objects == []
+    # bad input: a folder without BVH files, a take too short for two windows
+    (tmp_path / "empty").mkdir()
+    assert main(["import", str(tmp_path / "empty"), "--out", str(tmp_path / "x")]) == 2
+    export_bvh(tmp_path / "short.bvh", root, rot6d)
+    assert main(["import", str(tmp_path / "short.bvh"), "--out", str(tmp_path / "x")]) == 2
+
+
+def test_take_splits_feed_the_auto_encoder(tmp_path, clip):
+    from purposer_lite.autoencoder import MotionVQ, VQConfig
+    from purposer_lite.train_vq import evaluate_vq, finetune_vq
+
+    root, rot6d, _ = clip
+    export_bvh(tmp_path / "a.bvh", root.repeat(3, 1), rot6d.repeat(3, 1, 1))
+    sp = take_splits(import_bvh(tmp_path / "a.bvh"), WindowConfig(stride=16))
+    torch.manual_seed(0)
+    vq = MotionVQ(VQConfig(width=16, blocks=1, groups=2, codes=8, code_dim=4))
+    from purposer_lite.features import motion_to_features
+    vq.normalizer.fit(motion_to_features(sp["train"]["root"], sp["train"]["rot6d"]))
+    before = {k: v.clone() for k, v in vq.state_dict().items()}
+    tuned, info = finetune_vq(vq, sp["train"], steps=3, progress=False)
+    assert info["steps"] == 3 and set(evaluate_vq(tuned, sp["test"])) >= {"mpjpe_cm"}
+    assert all(torch.equal(v, vq.state_dict()[k]) for k, v in before.items())        # the original is untouched
+    assert any(not torch.equal(v, tuned.state_dict()[k]) for k, v in before.items())
+
+
+# A CMU-named skeleton in the layout of ../shared/mocap's take (bvh11 naming), rest pose arms down, 2 frames.
+CMU_LIKE = """HIERARCHY
+ROOT Hips
+{
+OFFSET 0 0 0
+CHANNELS 6 Xposition Yposition Zposition Zrotation Yrotation Xrotation
+JOINT LHipJoint
+{
+OFFSET 0 0 0
+CHANNELS 3 Zrotation Yrotation Xrotation
+JOINT LeftHip
+{
+OFFSET 1.25 -1.64 0.72
+CHANNELS 3 Zrotation Yrotation Xrotation
+JOINT LeftKnee
+{
+OFFSET 2.49 -6.85 0
+CHANNELS 3 Zrotation Yrotation Xrotation
+JOINT LeftAnkle
+{
+OFFSET 2.37 -6.51 0
+CHANNELS 3 Zrotation Yrotation Xrotation
+JOINT LeftToe
+{
+OFFSET 0.15 -0.41 2.21
+CHANNELS 3 Zrotation Yrotation Xrotation
+End Site
+{
+OFFSET 0 0 1.13
+}
+}
+}
+}
+}
+}
+JOINT RHipJoint
+{
+OFFSET 0 0 0
+CHANNELS 3 Zrotation Yrotation Xrotation
+JOINT RightHip
+{
+OFFSET -1.18 -1.64 0.72
+CHANNELS 3 Zrotation Yrotation Xrotation
+JOINT RightKnee
+{
+OFFSET -2.47 -6.77 0
+CHANNELS 3 Zrotation Yrotation Xrotation
+JOINT RightAnkle
+{
+OFFSET -2.38 -6.55 0
+CHANNELS 3 Zrotation Yrotation Xrotation
+JOINT RightToe
+{
+OFFSET -0.17 -0.48 2.03
+CHANNELS 3 Zrotation Yrotation Xrotation
+End Site
+{
+OFFSET 0 0 1.05
+}
+}
+}
+}
+}
+}
+JOINT lowerback
+{
+OFFSET 0 0 0
+CHANNELS 3 Zrotation Yrotation Xrotation
+JOINT Chest
+{
+OFFSET 0 1.99 0
+CHANNELS 3 Zrotation Yrotation Xrotation
+JOINT Chest2
+{
+OFFSET 0 1.99 0
+CHANNELS 3 Zrotation Yrotation Xrotation
+JOINT lowerneck
+{
+OFFSET 0 0 0
+CHANNELS 3 Zrotation Yrotation Xrotation
+JOINT Neck
+{
+OFFSET 0 1.61 0.1
+CHANNELS 3 Zrotation Yrotation Xrotation
+JOINT Head
+{
+OFFSET 0 1.6 0
+CHANNELS 3 Zrotation Yrotation Xrotation
+End Site
+{
+OFFSET 0 1.63 0
+}
+}
+}
+}
+JOINT LeftCollar
+{
+OFFSET 0 0 0
+CHANNELS 3 Zrotation Yrotation Xrotation
+JOINT LeftShoulder
+{
+OFFSET 3.05 1.47 0
+CHANNELS 3 Zrotation Xrotation Yrotation
+JOINT LeftElbow
+{
+OFFSET 0 -4.25 0
+CHANNELS 3 Zrotation Xrotation Yrotation
+JOINT LeftWrist
+{
+OFFSET 0 -3.28 0
+CHANNELS 3 Zrotation Xrotation Yrotation
+End Site
+{
+OFFSET 0 -0.66 0
+}
+}
+}
+}
+}
+JOINT RightCollar
+{
+OFFSET 0 0 0
+CHANNELS 3 Zrotation Yrotation Xrotation
+JOINT RightShoulder
+{
+OFFSET -3.05 1.47 0
+CHANNELS 3 Zrotation Xrotation Yrotation
+JOINT RightElbow
+{
+OFFSET 0 -4.25 0
+CHANNELS 3 Zrotation Xrotation Yrotation
+JOINT RightWrist
+{
+OFFSET 0 -3.28 0
+CHANNELS 3 Zrotation Xrotation Yrotation
+End Site
+{
+OFFSET 0 -0.66 0
+}
+}
+}
+}
+}
+}
+}
+}
+}
+MOTION
+Frames: 2
+Frame Time: 0.0083333
+""" + "\n".join(" ".join(["0", "17", "0"] + ["0"] * 75) for _ in range(2)) + "\n"
