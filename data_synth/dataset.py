@@ -178,7 +178,7 @@ def _stack(records, key, dtype=None):
     return t.to(dtype) if dtype is not None else t
 
 
-def _to_tensors(records) -> dict:
+def records_to_tensors(records) -> dict:
     return dict(
         root=_stack(records, "root"), rot6d=_stack(records, "rot6d"), joints=_stack(records, "joints"),
         path=_stack(records, "path"), foot_contact=_stack(records, "foot_contact", torch.bool),
@@ -190,7 +190,7 @@ def _to_tensors(records) -> dict:
 
 
 SPLIT_KEYS = ("root", "rot6d", "joints", "path", "foot_contact", "body_contact", "points", "point_labels", "frame",
-              "action", "object_label", "object_id", "scene_id")      # what _to_tensors writes
+              "action", "object_label", "object_id", "scene_id")      # what records_to_tensors writes
 
 
 def _sha256(path: Path) -> str:
@@ -316,7 +316,7 @@ def write_dataset(out, records: dict, scenes: list, config: dict, seed: int, con
     for split in SPLITS:
         if not records.get(split):
             raise DatasetError(f"cannot write {out}: the {split} split has no clips")
-        atomic_write(out / f"{split}.pt", lambda p, recs=records[split]: torch.save(_to_tensors(recs), p))
+        atomic_write(out / f"{split}.pt", lambda p, recs=records[split]: torch.save(records_to_tensors(recs), p))
         files[f"{split}.pt"] = _sha256(out / f"{split}.pt")
     atomic_write(out / "scenes.json", lambda p: p.write_text(json.dumps(scenes)))
     files["scenes.json"] = _sha256(out / "scenes.json")

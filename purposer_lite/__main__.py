@@ -26,7 +26,7 @@ def main(argv=None) -> int:
     except (CommandError, DatasetError, CheckpointError, ValueError, KeyError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
-    print(f"wrote {a.out}/motion.html, motion.gif, metrics.json: {res['frames']} frames "
+    print(f"wrote {a.out}/motion.html, motion.gif, motion.bvh, metrics.json: {res['frames']} frames "
           f"({res['seconds_of_motion']} s), seam jump {res['seam_jump_cm']} cm "
           f"(dataset p99 {res['dataset_p99_jump_cm']} cm), non-collision {res['noncollision']}, "
           f"contact {res['contact']}, in {res['total_seconds']} s")

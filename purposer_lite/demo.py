@@ -2,8 +2,8 @@
 
 Builds the tiny dataset if missing, trains or reuses the tiny models (auto-encoder,
 locomotion and interaction GPTs, target-pose model), generates one long-term motion in
-a test room, and writes ``motion.html`` (offline 3D viewer), ``motion.gif`` and
-``metrics.json``.
+a test room, and writes ``motion.html`` (offline 3D viewer), ``motion.gif``, ``motion.bvh``
+(for Blender, Maya and other BVH readers: :mod:`purposer_lite.mocap`) and ``metrics.json``.
 """
 from __future__ import annotations
 
@@ -25,6 +25,7 @@ from .export import export_gif, export_html
 from .features import motion_joints
 from .gpt import GPTConfig
 from .long_term import CommandError, check_names, generate_long_term, parse_commands, resolve
+from .mocap import export_bvh
 from .targets import pretrained_targets
 from .train_gpt import GPTTrainConfig, pretrained_gpt
 from .train_vq import pretrained_vq
@@ -122,12 +123,13 @@ def run_demo(out, commands=DEFAULT_COMMANDS, seed: int = 0, scene_id=None, progr
                                 start=start_motion(scene, seed), seed=seed)
     log("[4/5] metrics")
     res = dict(commands=commands, seed=seed, scene_id=scene.id, **motion_report(ds, scene, motion))
-    log("[5/5] writing motion.html, motion.gif, metrics.json")
+    log("[5/5] writing motion.html, motion.gif, motion.bvh, metrics.json")
     paths = [s.path for s in motion.segments if s.path is not None]
     ghosts = [(s.target[0], s.target[1]) for s in motion.segments if s.target is not None and s.action in ("sit", "lie")]
     export_html(out / "motion.html", scene, motion.root, motion.rot6d, paths=paths, ghosts=ghosts,
                 title=f"purposer-lite: {commands} in room {scene.id}")
     export_gif(out / "motion.gif", scene, motion.root, motion.rot6d, every=4, paths=paths, title=commands)
+    export_bvh(out / "motion.bvh", motion.root, motion.rot6d)
     res["total_seconds"] = round(time.perf_counter() - t0, 1)
     atomic_write_text(out / "metrics.json", json.dumps(res, indent=1))
     return res
