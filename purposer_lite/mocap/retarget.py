@@ -158,6 +158,14 @@ def resolve_map(bvh: BVH, joint_map=None) -> tuple[str, dict]:
     return name, out
 
 
+def describe_map(bvh: BVH, joint_map=None) -> tuple[str, list]:
+    """``(map name, [(our joint, their joint or End Site name, or None)])``: what :func:`import_bvh` will use."""
+    name, m = resolve_map(bvh, joint_map)
+    ends = sorted(bvh.end_sites)
+    label = lambda i: bvh.names[i] if i < len(bvh.names) else f"{bvh.names[ends[i - len(bvh.names)]]}_end"
+    return name, [(ours, None if m[j] is None else label(m[j])) for j, ours in enumerate(JOINT_NAMES)]
+
+
 # ---------------------------------------------------------------------------------------------
 # small geometry helpers (numpy, float64, batched over frames)
 
@@ -413,5 +421,5 @@ def export_bvh(path: str | os.PathLike, root, rot6d, fps: int = FPS, order: str 
     return write_bvh(path, b)
 
 
-__all__ = ["BVHError", "FPS", "ImportedMotion", "JOINT_MAPS", "RetargetError", "export_bvh", "import_bvh",
+__all__ = ["BVHError", "FPS", "ImportedMotion", "JOINT_MAPS", "RetargetError", "describe_map", "export_bvh", "import_bvh",
            "resolve_map", "retarget_error", "to_bvh"]
