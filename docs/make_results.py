@@ -5,6 +5,7 @@
     python -m purposer_lite.bench gpt --data DIR --json > docs/results/bench_gpt.json
     python -m purposer_lite.bench long --json           > docs/results/bench_long.json
     python -m purposer_lite.experiments table1 --out docs/results --seed 1 --json > docs/results/table1_seed1.json
+    python -m purposer_lite.bench mocap --bvh ../shared/mocap/cmu_131_02.bvh --json > docs/results/bench_mocap.json
     python docs/make_results.py --commit COMMIT --machine "2 cores, ..."
 
 Every figure in the page comes from those files; the page says which commit and machine gave them.
@@ -73,6 +74,30 @@ def main(argv=None) -> int:
         for k, b in lo["by_kind"].items():
             out.append(f"| {k} | {b['mean']} / {b['median']} / {b['max']} | {b['n']} |")
         out.append("")
+    mo = _load("bench_mocap.json")
+    if mo:
+        when = f" (commit `{mo['commit']}`)" if "commit" in mo else ""
+        out.append(f"## Real motion (`bench mocap --bvh {Path(mo['file']).name}`){when}\n")
+        out.append(f"{mo['frames']} frames at 30 fps ({mo['seconds']} s, read at {mo['source_fps']:.0f} fps with the "
+                   f"`{mo['joint_map']}` joint map) imported in {mo['import_seconds']:.2f} s.\n")
+        ft = mo["finetune"]
+        rows = [("retarget_err_cm", "our joints against the source's, scaled to our legs (cm)"),
+                ("bone_dir_err_deg", "bone directions, ours against the source's (deg)"),
+                ("foot_skate", "foot skating of the imported motion (m/s)"),
+                ("mpjpe_cm", "tiny auto-encoder (synthetic training), every window (cm)"),
+                ("mpjpe_cm_test_windows", "the same, the test windows (cm)"),
+                ("mpjpe_cm_finetuned", f"after {ft['steps']} fine-tuning steps ({ft['seconds']:.0f} s), test windows (cm)"),
+                ("mpjpe_cm_finetuned_train_windows", "after fine-tuning, the train windows (cm)")]
+        out.append("| figure | value |\n|---|---|")
+        out += [f"| `{k}`: {label} | {_f(mo.get(k), 4)} |" for k, label in rows]
+        worst = sorted(mo["retarget_per_joint_cm"].items(), key=lambda kv: -kv[1])[:4]
+        out.append(f"\nThe retargeting error comes from the two skeletons' proportions, not from the solved rotations "
+                   f"(bones keep the source's direction to {mo['bone_dir_err_deg']:.1f} degrees on average): the source's "
+                   f"torso is short for its legs next to ours, so the upper body carries it "
+                   f"({', '.join(f'{k} {v:.1f} cm' for k, v in worst)}). The auto-encoder trained on synthetic motion "
+                   f"does not reconstruct this take; {ft['steps']} steps on its first 75 % bring the held-out last 25 % to "
+                   f"{mo['mpjpe_cm_finetuned']:.1f} cm, while the train windows reach {mo['mpjpe_cm_finetuned_train_windows']:.1f} cm: "
+                   f"{mo['windows']['train']} windows of one take are little data.\n")
     t0, t1 = _load("table1.json"), _load("table1_seed1.json")
     if t0 and t1:
         out.append("## Table 1, two seeds (the run-to-run spread)\n")
