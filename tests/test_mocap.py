@@ -9,7 +9,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from data_synth.dataset import load
-from data_synth.skeleton import JOINT_INDEX, NUM_JOINTS, forward_kinematics
+from data_synth.skeleton import JOINT_INDEX, NUM_JOINTS
 from purposer_lite.mocap import (BVHError, RetargetError, export_bvh, import_bvh, read_bvh, retarget_error, to_bvh,
                                  write_bvh)
 from purposer_lite.mocap.bvh import ORDERS, euler_to_matrix, matrix_to_euler
