@@ -66,10 +66,17 @@ class ProductQuantizer(nn.Module):
         self._recent = z[w > 0].reshape(-1, self.G, self.D)                     # encoder outputs to reset from
 
     @torch.no_grad()
-    def reset_dead_codes(self, threshold: float | None = None) -> int:
-        """Move codes used less than ``threshold`` (default: 1 / (10 K)) onto recent encoder outputs."""
+    def reset_dead_codes(self, threshold: float | None = None, world=None) -> int:
+        """Move codes used less than ``threshold`` (default: 1 / (10 K)) onto recent encoder outputs.
+
+        ``world`` (several training processes, :mod:`purposer_lite.distributed`): the usage is averaged and
+        the recent outputs gathered over the ranks first, so that every rank makes the same move, the one
+        a single process makes on the whole batch."""
         threshold = 1.0 / (10 * self.K) if threshold is None else threshold
         recent = getattr(self, "_recent", None)
+        if world is not None and world.active:
+            world.mean_(self.usage)
+            recent = world.gather(recent)
         if recent is None or len(recent) == 0:
             return 0
         n = 0

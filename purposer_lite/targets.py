@@ -32,6 +32,7 @@ from data_synth.rotations import matrix_to_rot6d, rot6d_to_matrix, rot_z
 from data_synth.skeleton import NUM_JOINTS
 from data_synth.stats import body_surface_from_motion
 
+from . import distributed
 from .features import motion_joints
 from .training import one_cycle, train_or_load
 
@@ -106,9 +107,10 @@ class TargetPoseVAE(nn.Module):
         self.enc = nn.Sequential(nn.Linear(POSE_DIM + COND_DIM, W), nn.GELU(), nn.Linear(W, W), nn.GELU(), nn.Linear(W, 2 * Z))
         self.dec = nn.Sequential(nn.Linear(Z + COND_DIM, W), nn.GELU(), nn.Linear(W, W), nn.GELU(), nn.Linear(W, POSE_DIM))
 
-    def forward(self, x, c):
+    def forward(self, x, c, eps=None):
+        """Reconstruction, mean and log-variance; ``eps``: the reparameterisation noise (drawn here if None)."""
         mu, logvar = self.enc(torch.cat([(x - self.mean) / self.std, c], -1)).chunk(2, -1)
-        z = mu + torch.randn_like(mu) * (0.5 * logvar).exp()
+        z = mu + (torch.randn_like(mu) if eps is None else eps) * (0.5 * logvar).exp()
         return self.dec(torch.cat([z, c], -1)) * self.std + self.mean, mu, logvar
 
     @torch.no_grad()
@@ -147,11 +149,15 @@ def train_targets(model: TargetPoseVAE, x, c, on_step=None, progress=True) -> di
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr)
     sched = one_cycle(opt, cfg.lr, cfg.steps, warmup=0.3)
     g = torch.Generator().manual_seed(cfg.seed)
+    world = distributed.world()       # several processes: the same global batch and noise, one shard each
+    net = world.wrap(model, "cpu")
     t0 = time.perf_counter()
     joints = motion_joints(x[:, None, :3], x[:, None, 3:].view(-1, 1, NUM_JOINTS, 6))
-    for step in tqdm(range(cfg.steps), desc="target poses", disable=not progress, mininterval=1.0):
+    for step in tqdm(range(cfg.steps), desc="target poses", disable=not (progress and world.main), mininterval=1.0):
         b = torch.randint(len(x), (cfg.batch_size,), generator=g)
-        xh, mu, logvar = model(x[b], c[b])
+        eps = world.shard(torch.randn(cfg.batch_size, cfg.latent))
+        b = world.shard(b)
+        xh, mu, logvar = net(x[b], c[b], eps)
         jh = motion_joints(xh[:, None, :3], xh[:, None, 3:].view(-1, 1, NUM_JOINTS, 6))
         rec = F.mse_loss((xh - model.mean) / model.std, (x[b] - model.mean) / model.std)
         pos = (jh - joints[b]).abs().mean()
@@ -164,7 +170,7 @@ def train_targets(model: TargetPoseVAE, x, c, on_step=None, progress=True) -> di
         if on_step:
             on_step(step, dict(loss=float(loss), rec=float(rec), pos=float(pos), kl=float(kl)))
     model.eval()
-    return dict(train_seconds=time.perf_counter() - t0, steps=cfg.steps, poses=len(x))
+    return dict(train_seconds=time.perf_counter() - t0, steps=cfg.steps, poses=len(x), batch_per_rank=cfg.batch_size // world.size)
 
 
 def pretrained_targets(ds, cfg: TargetConfig = TargetConfig(), progress=True, retrain=False, on_step=None):

@@ -8,6 +8,7 @@ from pathlib import Path
 import torch
 from tqdm.auto import tqdm
 
+from . import distributed
 from .autoencoder import MotionVQ
 from .checkpoint import CheckpointError, load_checkpoint, load_state, model_digest
 from .conditioning import TargetSteps, conditions_from_split
@@ -55,6 +56,17 @@ def gpt_config_for(vq: MotionVQ, frames: int, base: GPTConfig) -> GPTConfig:
     return replace(base, groups=vq.cfg.groups, codes=vq.cfg.codes, steps=frames // vq.cfg.downsample)
 
 
+class _Loss(torch.nn.Module):
+    """The NLL as a module's forward, so that DDP can wrap it."""
+
+    def __init__(self, model: PurposerGPT):
+        super().__init__()
+        self.model = model
+
+    def forward(self, idx, cond, inputs):
+        return self.model.nll(idx, cond, inputs=inputs)
+
+
 def train_gpt(model: PurposerGPT, idx: torch.Tensor, split: dict, cfg: GPTTrainConfig = GPTTrainConfig(),
               device=None, on_step=None, progress: bool = True, desc: str = "GPT", vq: MotionVQ | None = None) -> dict:
     """Train ``model`` on the indices ``idx`` of ``split``'s clips; ``vq`` (the auto-encoder that made
@@ -79,14 +91,17 @@ def train_gpt(model: PurposerGPT, idx: torch.Tensor, split: dict, cfg: GPTTrainC
         opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, betas=(0.9, 0.95))
     sched = one_cycle(opt, cfg.lr, cfg.steps, warmup=0.05)
     g = torch.Generator().manual_seed(cfg.seed)
+    world = distributed.world()       # several processes: the same global batch on each, one shard trained
+    loss_fn = world.wrap(_Loss(model), device)
     t0, last = time.perf_counter(), float("nan")
     # mininterval: a notebook progress bar sends a message per refresh; thousands flood the kernel channel
-    bar = tqdm(range(cfg.steps), desc=desc, disable=not progress, mininterval=1.0)
+    bar = tqdm(range(cfg.steps), desc=desc, disable=not (progress and world.main), mininterval=1.0)
     for step in bar:
         b = torch.randint(len(idx), (cfg.batch_size,), generator=g)
         cond = cond_all.index(b) if steps_T is None else steps_T.apply(cond_all.index(b), b, g)
         inputs = corrupt(idx[b], cfg.corrupt, model.cfg.codes, g)
-        loss = model.nll(idx[b].to(device), cond.to(device), inputs=inputs.to(device))
+        tgt, cond, inputs = world.shard(idx[b]), world.shard(cond), world.shard(inputs)
+        loss = loss_fn(tgt.to(device), cond.to(device), inputs.to(device))
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -98,7 +113,7 @@ def train_gpt(model: PurposerGPT, idx: torch.Tensor, split: dict, cfg: GPTTrainC
         if on_step is not None:
             on_step(step, {"nll": last})
     model.eval()
-    return dict(train_seconds=time.perf_counter() - t0, steps=cfg.steps, final_nll=last)
+    return dict(train_seconds=time.perf_counter() - t0, steps=cfg.steps, final_nll=last, batch_per_rank=cfg.batch_size // world.size)
 
 
 def load_gpt(path, config: GPTConfig | None = None) -> PurposerGPT:

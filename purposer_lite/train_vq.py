@@ -13,6 +13,7 @@ from dataclasses import asdict, dataclass
 import torch
 from tqdm.auto import tqdm
 
+from . import distributed
 from .autoencoder import MotionVQ, VQConfig
 from .checkpoint import CheckpointError, load_checkpoint, load_state
 from .training import default_device, one_cycle, train_or_load
@@ -39,6 +40,17 @@ def vq_losses(model: MotionVQ, x, root, joints, w_pos: float):
     return dict(loss=rec + w_pos * pos + vq, rec=rec, pos=pos, vq=vq), idx
 
 
+class _Loss(torch.nn.Module):
+    """The training loss as a module's forward, so that DDP can wrap it."""
+
+    def __init__(self, model: MotionVQ, w_pos: float):
+        super().__init__()
+        self.model, self.w_pos = model, w_pos
+
+    def forward(self, x, root, joints):
+        return vq_losses(self.model, x, root, joints, self.w_pos)[0]
+
+
 def train_vq(model: MotionVQ, split: dict, cfg: VQTrainConfig = VQTrainConfig(), device=None, on_step=None,
              progress: bool = True, fit_normalizer: bool = True) -> dict:
     """Train ``model`` on a dataset split (``ds.train``). Returns a summary dict.
@@ -56,27 +68,30 @@ def train_vq(model: MotionVQ, split: dict, cfg: VQTrainConfig = VQTrainConfig(),
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=0.0)
     sched = one_cycle(opt, cfg.lr, cfg.steps, warmup=0.1)
     g = torch.Generator().manual_seed(cfg.seed)
+    world = distributed.world()             # several processes: each takes its shard of the global batch
+    loss_fn = world.wrap(_Loss(model, cfg.w_pos), device)
     t0, resets, hist = time.perf_counter(), 0, []
     # mininterval: a notebook progress bar sends a message per refresh; thousands flood the kernel channel
-    bar = tqdm(range(cfg.steps), desc="auto-encoder", disable=not progress, mininterval=1.0)
+    bar = tqdm(range(cfg.steps), desc="auto-encoder", disable=not (progress and world.main), mininterval=1.0)
     for step in bar:
-        b = torch.randint(len(x_all), (cfg.batch_size,), generator=g).to(device)
-        losses, _ = vq_losses(model, x_all[b], root_all[b], joints_all[b], cfg.w_pos)
+        b = world.shard(torch.randint(len(x_all), (cfg.batch_size,), generator=g)).to(device)
+        losses = loss_fn(x_all[b], root_all[b], joints_all[b])
         opt.zero_grad(set_to_none=True)
         losses["loss"].backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
         opt.step()
         sched.step()
         if cfg.reset_every and (step + 1) % cfg.reset_every == 0 and step < 0.9 * cfg.steps:
-            resets += model.quantizer.reset_dead_codes()
+            resets += model.quantizer.reset_dead_codes(world=world)
         vals = {k: float(v.detach()) for k, v in losses.items()}
         hist.append(vals["loss"])
         if step % 20 == 0:
             bar.set_postfix(loss=f"{vals['loss']:.3f}", pos_cm=f"{vals['pos'] * 100:.2f}", refresh=False)
         if on_step is not None:
             on_step(step, vals)
+    world.mean_(model.quantizer.usage)      # the code usage each rank tracked on its shard -> the whole batch's
     model.eval()
-    return dict(train_seconds=time.perf_counter() - t0, steps=cfg.steps, dead_code_resets=resets,
+    return dict(train_seconds=time.perf_counter() - t0, steps=cfg.steps, dead_code_resets=resets, batch_per_rank=cfg.batch_size // world.size,
                 final_loss=hist[-1] if hist else float("nan"))
 
 
@@ -115,10 +130,13 @@ def finetune_vq(model: MotionVQ, split: dict, steps: int = 300, lr: float = 3e-3
     """
     import copy
 
+    from .checkpoint import reproducible
+
     tuned = copy.deepcopy(model)
     cfg = VQTrainConfig(steps=steps, lr=lr, reset_every=0, seed=seed)
-    info = train_vq(tuned, split, cfg, device=next(model.parameters()).device, on_step=on_step,
-                    progress=progress, fit_normalizer=refit_normalizer)
+    with reproducible(seed):                  # deterministic kernels: one seed, one result
+        info = train_vq(tuned, split, cfg, device=next(model.parameters()).device, on_step=on_step,
+                        progress=progress, fit_normalizer=refit_normalizer)
     return tuned, info
 
 

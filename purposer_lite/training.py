@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import torch
 
+from . import distributed
 from .checkpoint import cache_dir, config_key, load_checkpoint, load_state, reproducible, save_checkpoint
 
 
@@ -40,5 +41,8 @@ def train_or_load(kind: str, config: dict, key_parts: tuple, make, fit, seed: in
     with reproducible(seed):                  # the initial weights too depend on the seed only
         model = make()
         info = fit(model)
-    save_checkpoint(path, kind, config, model, meta=dict(info, **(meta or {})))
-    return model.to(device).eval(), dict(info, cached=False, path=str(path))
+    world = distributed.world()
+    if world.main:                            # under torchrun, rank 0 alone writes; the others wait for it
+        save_checkpoint(path, kind, config, model, meta=dict(info, **(meta or {}), world_size=world.size))
+    world.barrier()
+    return model.to(device).eval(), dict(info, cached=False, path=str(path), world_size=world.size)

@@ -1,0 +1,81 @@
+"""Training under torchrun: 2 gloo processes on the CPU give the weights one process gets on the same
+global batches (purposer_lite.distributed)."""
+import json
+import os
+import socket
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from purposer_lite.conditioning import Conditions
+from purposer_lite.distributed import World
+
+# float32 gradients summed in another order (per shard, then averaged by DDP): a few ulps per step
+TOLERANCE = 1e-5
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _train(args, cache, nproc):
+    env = dict(os.environ, PURPOSER_LITE_CACHE=str(cache), OMP_NUM_THREADS="1")
+    launch = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", str(nproc), "--master_addr",
+              "127.0.0.1", "--master_port", str(_free_port()), "-m", "purposer_lite.train"] if nproc > 1 else [sys.executable, "-m", "purposer_lite.train"]
+    r = subprocess.run(launch + args, capture_output=True, text=True, env=env, timeout=240)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def _state(path):
+    return torch.load(path, weights_only=True)["state_dict"]
+
+
+def test_two_gloo_processes_train_what_one_process_trains(debug_dataset_dir, tmp_path):
+    one, two = tmp_path / "one", tmp_path / "two"
+    data = ["--data", str(debug_dataset_dir), "--steps", "10"]
+    vq = []
+    for stage in (["vq"], ["gpt", "--config", "interaction"], ["targets"]):
+        extra = vq if stage[0] == "gpt" else []
+        a, b = _train(stage + data + extra, one, 1), _train(stage + data + extra, two, 2)
+        # each rank trained on its half of every global batch
+        assert b["batch_per_rank"] * 2 == a["batch_per_rank"]
+        assert a["world_size"] == 1 and b["world_size"] == 2 and not b["cached"]
+        assert b["max_rank_gap"] == 0.0, f"{stage[0]}: the two ranks' parameters differ by {b['max_rank_gap']}"
+        # the same cache key: the number of processes is not part of what the weights depend on
+        assert os.path.basename(a["checkpoint"]) == os.path.basename(b["checkpoint"])
+        sa, sb = _state(a["checkpoint"]), _state(b["checkpoint"])
+        gap = max(float((sa[k].double() - sb[k].double()).abs().max()) for k in sa)
+        assert gap < TOLERANCE, f"{stage[0]}: 2 processes and 1 process differ by {gap}"
+        if stage == ["vq"]:
+            vq = ["--vq", a["checkpoint"]]         # both GPT runs read the indices of one auto-encoder
+
+
+def test_world_shards_a_global_batch():
+    x = torch.arange(12).view(6, 2)
+    assert torch.equal(World(1, 3).shard(x), x[2:4]) and torch.equal(World(0, 1).shard(x), x)
+    c = Conditions(action=torch.arange(6), goal=torch.zeros(6, 2))
+    assert torch.equal(World(2, 3).shard(c).action, torch.tensor([4, 5]))
+    with pytest.raises(ValueError, match="does not split evenly over 4 processes"):
+        World(0, 4).shard(x)
+
+
+def test_train_cli_rejects_bad_arguments(debug_dataset_dir, tmp_path, capsys):
+    from purposer_lite.train import main
+
+    with pytest.raises(SystemExit):
+        main(["vq", "--data", str(debug_dataset_dir), "--device", "tpu"])
+    assert "not a torch device: 'tpu'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["vq", "--data", str(debug_dataset_dir), "--device", "meta"])
+    assert "only cpu and cuda" in capsys.readouterr().err
+    if not torch.cuda.is_available():
+        with pytest.raises(SystemExit):
+            main(["vq", "--data", str(debug_dataset_dir), "--device", "cuda"])
+        assert "no CUDA device" in capsys.readouterr().err
+    assert main(["vq", "--data", str(tmp_path / "missing")]) == 1
+    assert "no dataset directory" in capsys.readouterr().err
