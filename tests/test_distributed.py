@@ -26,7 +26,11 @@ def _train(args, cache, nproc):
     env = dict(os.environ, PURPOSER_LITE_CACHE=str(cache), OMP_NUM_THREADS="1")
     launch = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", str(nproc), "--master_addr",
               "127.0.0.1", "--master_port", str(_free_port()), "-m", "purposer_lite.train"] if nproc > 1 else [sys.executable, "-m", "purposer_lite.train"]
-    r = subprocess.run(launch + args, capture_output=True, text=True, env=env, timeout=240)
+    for _ in range(3):              # a free port can be taken by another process before torchrun binds it
+        r = subprocess.run(launch + args, capture_output=True, text=True, env=env, timeout=240)
+        if r.returncode == 0 or "address already in use" not in r.stderr.lower() or nproc == 1:
+            break
+        launch[launch.index("--master_port") + 1] = str(_free_port())
     assert r.returncode == 0, r.stderr[-3000:]
     return json.loads(r.stdout.strip().splitlines()[-1])
 
