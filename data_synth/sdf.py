@@ -25,13 +25,15 @@ def box_sdf(points: torch.Tensor, centers: torch.Tensor, halves: torch.Tensor, y
         ``(..., M)`` exact signed distances (negative inside).
     """
     c, s = torch.cos(yaws), torch.sin(yaws)              # (M,)
-    d = points.unsqueeze(-2) - centers                  # (..., M, 3)
-    # rotate into each box frame: R(-yaw) @ d
-    qx = c * d[..., 0] + s * d[..., 1]
-    qy = -s * d[..., 0] + c * d[..., 1]
-    q = torch.stack([qx, qy, d[..., 2]], dim=-1).abs() - halves  # (..., M, 3)
-    outside = q.clamp_min(0).norm(dim=-1)
-    inside = q.max(dim=-1).values.clamp_max(0)
+    # each axis on its own (no (..., M, 3) stack): the dataset build calls this thousands of times
+    dx = points[..., 0, None] - centers[:, 0]           # (..., M)
+    dy = points[..., 1, None] - centers[:, 1]
+    # rotate into each box frame, R(-yaw) @ d, and fold onto the positive octant
+    qx = (c * dx + s * dy).abs_() - halves[:, 0]
+    qy = (c * dy - s * dx).abs_() - halves[:, 1]
+    qz = (points[..., 2, None] - centers[:, 2]).abs_() - halves[:, 2]
+    outside = (qx.clamp_min(0).square() + qy.clamp_min(0).square() + qz.clamp_min(0).square()).sqrt()
+    inside = torch.maximum(torch.maximum(qx, qy), qz).clamp_max(0)
     return outside + inside
 
 

@@ -22,6 +22,23 @@ from data_synth.checks import positive_int, seed_arg
 LONG_BOUNDS_CM = dict(path=10.0, target=8.0)
 
 
+def _train_efficiency(kind: str, model, ds, batch_size: int, info: dict, idx=None, vq=None) -> dict:
+    """Throughput of a finished training run and its model FLOPs utilisation (see purposer_lite.throughput)."""
+    import copy
+
+    from .throughput import count_flops, efficiency, gpt_step, matmul_peak_gflops, top_operators, vq_step
+
+    probe = copy.deepcopy(model).train()            # counting runs a backward pass: not on the trained model
+    step = vq_step(probe, ds.train, batch_size) if kind == "vq" else gpt_step(probe, idx, ds.train, batch_size, vq=vq)
+    steps, seconds = info["steps"], info["train_seconds"]
+    out = dict(train_clips_per_s=round(steps * batch_size / seconds, 1))
+    if kind != "vq":
+        out["train_tokens_per_s"] = round(steps * batch_size * idx.shape[1] / seconds, 1)
+    out.update(efficiency(count_flops(step), steps, seconds, matmul_peak_gflops()))
+    out["top_ops"] = top_operators(step, 6)
+    return out
+
+
 def bench_vq(args) -> dict:
     from data_synth.dataset import load
 
@@ -34,11 +51,13 @@ def bench_vq(args) -> dict:
     torch.manual_seed(args.seed)
     model, info = pretrained_vq(ds, VQConfig(), train, progress=not args.json, retrain=True)
     ev = evaluate_vq(model, ds.test)
-    return dict(train_seconds=round(info["train_seconds"], 2), steps=info["steps"],
+    speed = _train_efficiency("vq", model, ds, train.batch_size, info)
+    return dict(train_seconds=round(info["train_seconds"], 2), steps=info["steps"], **speed,
                 test_mpjpe_cm=round(ev["mpjpe_cm"], 3), test_root_err_cm=round(ev["root_err_cm"], 3),
                 perplexity_per_book=[round(p, 2) for p in ev["perplexity_per_book"]],
                 codes_used_frac=[round(u, 3) for u in ev["codes_used_frac"]],
                 dead_code_resets=info["dead_code_resets"], device=str(next(model.parameters()).device),
+                batch_size=train.batch_size,
                 threads=torch.get_num_threads(), checkpoint=info["path"])
 
 
@@ -101,12 +120,17 @@ def bench_gpt(args) -> dict:
         gpt, info = pretrained_gpt(ds, vq, vinfo["path"], getattr(GPTConfig, name)(), train, idx=idx,
                                    progress=not args.json, retrain=True, desc=name)
         seconds += info["train_seconds"]
+        speed = _train_efficiency("gpt", gpt, ds, train.batch_size, info, idx=idx, vq=vq)
         t0 = time.perf_counter()
         res[name] = dict(evaluate_gpt(gpt, vq, ds, idx=test_idx, seed=args.seed), **condition_following(gpt, vq, ds, seed=args.seed),
-                         train_seconds=info["train_seconds"], eval_seconds=time.perf_counter() - t0)
+                         train_seconds=info["train_seconds"], eval_seconds=time.perf_counter() - t0, **speed)
     loco, inter = res["locomotion"], res["interaction"]
     r = lambda v: round(v, 4) if isinstance(v, float) else v
     return dict(train_seconds=round(seconds, 2),
+                train_clips_per_s=round(2 * train.steps * train.batch_size / seconds, 1),
+                train_tokens_per_s=round(2 * train.steps * train.batch_size * idx.shape[1] / seconds, 1),
+                model_flops_per_step=loco["model_flops_per_step"], matmul_peak_gflops=loco["matmul_peak_gflops"],
+                mfu=round((loco["mfu"] * loco["train_seconds"] + inter["mfu"] * inter["train_seconds"]) / seconds, 4),
                 test_nll=round((loco["nll"] + inter["nll"]) / 2, 4),
                 path_err_cm=r(loco["path_err_cm"]),
                 target_err_cm=r(inter["target_err_cm_interactions"]),
