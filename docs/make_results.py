@@ -6,6 +6,8 @@
     python -m purposer_lite.bench long --json           > docs/results/bench_long.json
     python -m purposer_lite.experiments table1 --out docs/results --seed 1 --json > docs/results/table1_seed1.json
     python -m purposer_lite.bench mocap --bvh ../shared/mocap/cmu_131_02.bvh --json > docs/results/bench_mocap.json
+    build.json: build_seconds of data_synth build per preset ({preset: {build_seconds: [...], bytes, clips}})
+    train_ddp.json: python -m purposer_lite.train STAGE --data DIR, one process and under torchrun (their JSON lines)
     python docs/make_results.py --commit COMMIT --machine "2 cores, ..."
 
 Every figure in the page comes from those files; the page says which commit and machine gave them.
@@ -47,6 +49,18 @@ def main(argv=None) -> int:
             sd = s["end_offset_std_m"].get(k, [None, None])
             out.append(f"| {k} | {q['p10']:.2f} / {q['p50']:.2f} / {q['p90']:.2f} | {_f(sd[0])} / {_f(sd[1])} |")
         out.append("")
+    b = _load("build.json")
+    if b:
+        when = f" (commit `{b['commit']}`)" if "commit" in b else ""
+        out.append(f"## Building the datasets (`python -m data_synth build --preset NAME`){when}\n")
+        out.append("| preset | clips | build seconds (runs) | median | on disk |\n|---|---|---|---|---|")
+        for name, r in b["presets"].items():
+            runs = sorted(r["build_seconds"])
+            out.append(f"| {name} | {r['clips']} | {', '.join(f'{x:.1f}' for x in r['build_seconds'])} | "
+                       f"{runs[len(runs) // 2]:.1f} | {r['bytes'] / 2**20:.0f} MiB |")
+        if b.get("note"):
+            out.append(f"\n{b['note']}")
+        out.append("")
     v = _load("bench_vq.json")
     if v:
         out.append("## The auto-encoder (`bench vq`)\n")
@@ -62,6 +76,30 @@ def main(argv=None) -> int:
                 ("noncollision", "non-collision"), ("apd", "APD (m)")]
         out.append("| figure | value |\n|---|---|")
         out += [f"| {label} | {_f(g.get(k), 4)} |" for k, label in keys]
+        out.append("")
+    speed = [(n, d) for n, d in (("auto-encoder (`bench vq`)", v), ("GPTs (`bench gpt`)", g)) if d and "mfu" in d]
+    if speed:
+        out.append("## Training throughput and model FLOPs utilisation\n")
+        out.append("| model | clips / s | tokens / s | GFLOP / step (counted) | matmul peak GFLOP/s | MFU | top operators |"
+                   "\n|---|---|---|---|---|---|---|")
+        for n, d in speed:
+            ops = d.get("top_ops") or d.get("locomotion", {}).get("top_ops") or []
+            out.append(f"| {n} | {d['train_clips_per_s']} | {_f(d.get('train_tokens_per_s'))} | "
+                       f"{d['model_flops_per_step'] / 1e9:.2f} | {d['matmul_peak_gflops']} | {d['mfu']:.3f} | "
+                       f"{', '.join(f'{k} {x:.0%}' for k, x in ops[:4])} |")
+        out.append("")
+    dd = _load("train_ddp.json")
+    if dd:
+        when = f" (commit `{dd['commit']}`)" if "commit" in dd else ""
+        out.append(f"## One process against `torchrun --nproc_per_node 2` (`python -m purposer_lite.train`){when}\n")
+        out.append("| stage | processes | threads each | train s | wall s | test | max rank gap | weights vs 1 process |"
+                   "\n|---|---|---|---|---|---|---|---|")
+        for r in dd["runs"]:
+            out.append(f"| {r['stage']} | {r['world_size']} | {r['threads']} | {r['train_seconds']} | {r['wall_seconds']} | "
+                       f"{', '.join(f'{k} {x}' for k, x in r['test'].items())} | {r['max_rank_gap']} | "
+                       f"{_f(r.get('max_weight_gap_vs_one_process'))} |")
+        if dd.get("note"):
+            out.append(f"\n{dd['note']}")
         out.append("")
     lo = _load("bench_long.json")
     if lo:

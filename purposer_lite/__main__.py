@@ -4,6 +4,8 @@ import sys
 
 from data_synth.checks import seed_arg
 
+from .training import device_arg
+
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m purposer_lite", description="purposer-lite: the main job")
@@ -13,6 +15,7 @@ def main(argv=None) -> int:
     d.add_argument("--commands", default=None, help='comma-separated ACTION:OBJECT, e.g. "sit:chair,lie:bed"')
     d.add_argument("--seed", type=seed_arg, default=0)
     d.add_argument("--scene", type=int, default=None, help="test room id (default: one that has the objects)")
+    d.add_argument("--device", type=device_arg, default=None, help="cpu or cuda (default: cuda when present)")
     d.add_argument("--quiet", action="store_true")
     a = p.parse_args(argv)
     from data_synth.dataset import DatasetError
@@ -22,7 +25,7 @@ def main(argv=None) -> int:
     from .long_term import CommandError
     try:
         res = run_demo(a.out, DEFAULT_COMMANDS if a.commands is None else a.commands, a.seed, a.scene, progress=not a.quiet,
-                       log=(lambda *_: None) if a.quiet else print)
+                       log=(lambda *_: None) if a.quiet else print, device=a.device)
     except (CommandError, DatasetError, CheckpointError, ValueError, KeyError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1

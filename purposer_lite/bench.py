@@ -17,6 +17,8 @@ import torch
 
 from data_synth.checks import positive_int, seed_arg
 
+from .training import device_arg
+
 
 # the per-segment bounds a long-term motion is held to (issue 16): walk path error and target error, cm
 LONG_BOUNDS_CM = dict(path=10.0, target=8.0)
@@ -34,7 +36,7 @@ def _train_efficiency(kind: str, model, ds, batch_size: int, info: dict, idx=Non
     out = dict(train_clips_per_s=round(steps * batch_size / seconds, 1))
     if kind != "vq":
         out["train_tokens_per_s"] = round(steps * batch_size * idx.shape[1] / seconds, 1)
-    out.update(efficiency(count_flops(step), steps, seconds, matmul_peak_gflops()))
+    out.update(efficiency(count_flops(step), steps, seconds, matmul_peak_gflops(device=next(model.parameters()).device)))
     out["top_ops"] = top_operators(step, 6)
     return out
 
@@ -49,7 +51,7 @@ def bench_vq(args) -> dict:
     train = VQTrainConfig() if args.steps is None else replace(VQTrainConfig(), steps=args.steps)
     train = replace(train, seed=args.seed)
     torch.manual_seed(args.seed)
-    model, info = pretrained_vq(ds, VQConfig(), train, progress=not args.json, retrain=True)
+    model, info = pretrained_vq(ds, VQConfig(), train, progress=not args.json, retrain=True, device=args.device)
     ev = evaluate_vq(model, ds.test)
     speed = _train_efficiency("vq", model, ds, train.batch_size, info)
     return dict(train_seconds=round(info["train_seconds"], 2), steps=info["steps"], **speed,
@@ -78,7 +80,7 @@ def bench_mocap(args) -> dict:
     import_s = time.perf_counter() - t0
     rt = retarget_error(motion)
     splits = take_splits(motion, WindowConfig(), seed=args.seed)
-    vq, vinfo = pretrained_vq(load_or_build("tiny", progress=not args.json), progress=not args.json)
+    vq, vinfo = pretrained_vq(load_or_build("tiny", progress=not args.json), progress=not args.json, device=args.device)
     every = {k: torch.cat([splits["train"][k], splits["test"][k]]) for k in ("root", "rot6d", "joints")}
     before_all, before_test = evaluate_vq(vq, every), evaluate_vq(vq, splits["test"])
     t1 = time.perf_counter()
@@ -111,14 +113,14 @@ def bench_gpt(args) -> dict:
     from .train_vq import pretrained_vq
 
     ds = load(args.data)
-    vq, vinfo = pretrained_vq(ds, progress=not args.json)             # cached by `bench vq` or a notebook
+    vq, vinfo = pretrained_vq(ds, progress=not args.json, device=args.device)   # cached by `bench vq` or a notebook
     train = GPTTrainConfig(seed=args.seed) if args.steps is None else GPTTrainConfig(steps=args.steps, seed=args.seed)
     idx = encode_split(vq, ds.train)
     test_idx = encode_split(vq, ds.test)
     res, seconds = {}, 0.0
     for name in ("locomotion", "interaction"):
         gpt, info = pretrained_gpt(ds, vq, vinfo["path"], getattr(GPTConfig, name)(), train, idx=idx,
-                                   progress=not args.json, retrain=True, desc=name)
+                                   progress=not args.json, retrain=True, desc=name, device=args.device)
         seconds += info["train_seconds"]
         speed = _train_efficiency("gpt", gpt, ds, train.batch_size, info, idx=idx, vq=vq)
         t0 = time.perf_counter()
@@ -251,11 +253,13 @@ def main(argv=None) -> int:
     v.add_argument("--data", required=True, help="dataset directory (python -m data_synth build --out DIR)")
     v.add_argument("--steps", type=positive_int, default=None, help="training steps (default: the VQTrainConfig budget)")
     v.add_argument("--seed", type=seed_arg, default=0)
+    v.add_argument("--device", type=device_arg, default=None, help="cpu or cuda (default: cuda when present)")
     v.add_argument("--json", action="store_true", help="print one JSON object")
     gp = sub.add_parser("gpt", help="train the locomotion and interaction GPTs (fixed seed and budget), evaluate on test scenes")
     gp.add_argument("--data", required=True, help="dataset directory")
     gp.add_argument("--steps", type=positive_int, default=None, help="training steps per configuration")
     gp.add_argument("--seed", type=seed_arg, default=0)
+    gp.add_argument("--device", type=device_arg, default=None, help="cpu or cuda (default: cuda when present)")
     gp.add_argument("--json", action="store_true")
     sp = sub.add_parser("sample", help="time K samples of 64 frames with and without the KV cache")
     sp.add_argument("--k", type=positive_int, default=20)
@@ -273,6 +277,7 @@ def main(argv=None) -> int:
     mp.add_argument("--map", default=None, help="joint-name map (default: the built-in map that fits the file)")
     mp.add_argument("--finetune-steps", type=positive_int, default=300, help="fine-tuning steps on the take's train windows")
     mp.add_argument("--seed", type=seed_arg, default=0)
+    mp.add_argument("--device", type=device_arg, default=None, help="cpu or cuda (default: cuda when present)")
     mp.add_argument("--json", action="store_true")
     a = p.parse_args(argv)
     from data_synth.dataset import DatasetError

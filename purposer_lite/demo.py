@@ -53,12 +53,13 @@ def pick_scene(ds, commands, seed):
     raise CommandError(f"no test room can carry out {commands}: {errors[0]}")
 
 
-def demo_models(ds, progress: bool = True):
+def demo_models(ds, progress: bool = True, device=None):
     """The main job's models, trained once and then read from the cache: the auto-encoder, the
-    locomotion and interaction GPTs (``{name: model}``) and the target-pose model."""
-    vq, vinfo = pretrained_vq(ds, progress=progress)
+    locomotion and interaction GPTs (``{name: model}``) and the target-pose model (small: on the CPU).
+    ``device``: where the auto-encoder and the GPTs train and run (default: CUDA when present)."""
+    vq, vinfo = pretrained_vq(ds, progress=progress, device=device)
     gpts = {name: pretrained_gpt(ds, vq, vinfo["path"], getattr(GPTConfig, name)(), GPTTrainConfig(),
-                                 progress=progress, desc=name)[0] for name in ("locomotion", "interaction")}
+                                 progress=progress, desc=name, device=device)[0] for name in ("locomotion", "interaction")}
     targets, _ = pretrained_targets(ds, progress=progress)
     return vq, gpts, targets
 
@@ -101,7 +102,8 @@ def motion_report(ds, scene, motion) -> dict:
                 segments=segs)
 
 
-def run_demo(out, commands=DEFAULT_COMMANDS, seed: int = 0, scene_id=None, progress=True, log=print) -> dict:
+def run_demo(out, commands=DEFAULT_COMMANDS, seed: int = 0, scene_id=None, progress=True, log=print,
+             device=None) -> dict:
     t0 = time.perf_counter()
     cmds = check_names(parse_commands(commands))
     seed = check_seed(seed)
@@ -116,7 +118,7 @@ def run_demo(out, commands=DEFAULT_COMMANDS, seed: int = 0, scene_id=None, progr
     scene = ds.scene(int(scene_id)) if scene_id is not None else pick_scene(ds, cmds, seed)
     resolve(scene, cmds)
     log("[2/5] models (trained once, then reused from the cache)")
-    vq, gpts, targets = demo_models(ds, progress)
+    vq, gpts, targets = demo_models(ds, progress, device)
     log(f"[3/5] generating {cmds} in test room {scene.id} ({scene.describe_objects()})")
     torch.manual_seed(seed)
     motion = generate_long_term(scene, cmds, vq, gpts["locomotion"], gpts["interaction"], targets,

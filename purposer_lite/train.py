@@ -24,18 +24,7 @@ import torch
 
 from data_synth.checks import positive_int, seed_arg
 
-
-def device_arg(text: str) -> torch.device:
-    """``type=`` for ``--device``: a device torch knows and this machine has."""
-    try:
-        d = torch.device(text)
-    except RuntimeError:
-        raise argparse.ArgumentTypeError(f"not a torch device: {text!r} (cpu, cuda, cuda:1, ...)") from None
-    if d.type == "cuda" and not torch.cuda.is_available():
-        raise argparse.ArgumentTypeError("cuda was asked for, but this machine has no CUDA device")
-    if d.type not in ("cpu", "cuda"):
-        raise argparse.ArgumentTypeError(f"device {text!r}: only cpu and cuda are supported")
-    return d
+from .training import device_arg
 
 
 def run(a) -> dict:

@@ -13,6 +13,23 @@ def default_device() -> torch.device:
     return torch.device("cuda" if torch.cuda.is_available() else "cpu")
 
 
+def device_arg(text: str) -> torch.device:
+    """``type=`` for a ``--device`` option: a torch device this machine has (cpu, cuda, cuda:1)."""
+    import argparse
+
+    try:
+        d = torch.device(text)
+    except RuntimeError:
+        raise argparse.ArgumentTypeError(f"not a torch device: {text!r} (cpu, cuda, cuda:1, ...)") from None
+    if d.type not in ("cpu", "cuda"):
+        raise argparse.ArgumentTypeError(f"device {text!r}: only cpu and cuda are supported")
+    if d.type == "cuda" and not torch.cuda.is_available():
+        raise argparse.ArgumentTypeError("cuda was asked for, but this machine has no CUDA device")
+    if d.type == "cuda" and d.index is not None and d.index >= torch.cuda.device_count():
+        raise argparse.ArgumentTypeError(f"{text}: this machine has {torch.cuda.device_count()} CUDA device(s)")
+    return d
+
+
 def one_cycle(opt, lr: float, steps: int, warmup: float):
     """A one-cycle learning-rate schedule over ``steps``, warming up for the fraction ``warmup``.
 
