@@ -142,6 +142,8 @@ def main(argv=None) -> int:
                    f"does not reconstruct this take; {ft['steps']} steps on its first 75 % bring the held-out last 25 % to "
                    f"{mo['mpjpe_cm_finetuned']:.1f} cm, while the train windows reach {mo['mpjpe_cm_finetuned_train_windows']:.1f} cm: "
                    f"{mo['windows']['train']} windows of one take are little data.\n")
+        if mo.get("note"):
+            out.append(f"Measured with {mo['note']}.\n")
     t0, t1 = _load("table1.json"), _load("table1_seed1.json")
     if t0 and t1:
         out.append("## Table 1, two seeds (the run-to-run spread)\n")
