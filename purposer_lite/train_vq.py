@@ -125,7 +125,7 @@ def finetune_vq(model: MotionVQ, split: dict, steps: int = 300, lr: float = 3e-3
 
     The normaliser is refitted to ``split`` by default: real motion moves joints that synthetic motion
     keeps almost still, and their features, divided by the synthetic data's tiny spread, swamp the loss
-    (on the CMU take of ``bench mocap``: 300 steps reach 4.9 cm on held-out windows with a refitted
+    (on the CMU take of ``bench mocap``: 300 steps reach 4.7-5.1 cm on held-out windows with a refitted
     normaliser, 27 cm with the synthetic one). No dead-code resets: the codebooks are kept.
     """
     import copy
