@@ -91,16 +91,7 @@ class BVH:
 
     def forward_kinematics(self):
         """World positions ``(F, J, 3)`` and global rotations ``(F, J, 3, 3)``, in the file's units and axes."""
-        R, t = self.local_transforms()
-        G = np.empty_like(R)
-        P = np.empty_like(t)
-        for j, p in enumerate(self.parents):
-            if p < 0:
-                G[:, j], P[:, j] = R[:, j], t[:, j]
-            else:
-                G[:, j] = G[:, p] @ R[:, j]
-                P[:, j] = P[:, p] + np.einsum("fab,fb->fa", G[:, p], t[:, j])
-        return P, G
+        return forward_kinematics(self.parents, *self.local_transforms())
 
     def rest_positions(self) -> np.ndarray:
         """Joint positions ``(J, 3)`` with every channel at zero (the file's rest pose)."""
@@ -108,6 +99,19 @@ class BVH:
         for j, p in enumerate(self.parents):
             P[j] = self.offsets[j] if p < 0 else P[p] + self.offsets[j]
         return P
+
+
+def forward_kinematics(parents, R: np.ndarray, t: np.ndarray):
+    """Chain local rotations ``R (F, J, 3, 3)`` and translations ``t (F, J, 3)`` down a hierarchy whose
+    parents come before their children: world positions ``(F, J, 3)`` and global rotations ``(F, J, 3, 3)``."""
+    G, P = np.empty_like(R), np.empty_like(t)
+    for j, p in enumerate(parents):
+        if p < 0:
+            G[:, j], P[:, j] = R[:, j], t[:, j]
+        else:
+            G[:, j] = G[:, p] @ R[:, j]
+            P[:, j] = P[:, p] + np.einsum("fab,fb->fa", G[:, p], t[:, j])
+    return P, G
 
 
 # ---------------------------------------------------------------------------------------------

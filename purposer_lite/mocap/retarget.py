@@ -51,6 +51,7 @@ from data_synth.skeleton import (ANKLE_HEIGHT, JOINT_INDEX, JOINT_NAMES, NUM_JOI
                                  forward_kinematics, rest_joints)
 
 from .bvh import BVH, BVHError, ORDERS, matrix_to_euler, read_bvh, write_bvh
+from .bvh import forward_kinematics as bvh_forward_kinematics
 
 FPS = 30
 FOOT_REST_HEIGHT = {"left_ankle": ANKLE_HEIGHT, "right_ankle": ANKLE_HEIGHT,   # standing on the floor
@@ -200,27 +201,15 @@ def _kabsch(u, v):
     return np.swapaxes(Vt, -1, -2) @ D @ np.swapaxes(U, -1, -2)
 
 
-def _fk_local(parents, R, t):
-    F, J = R.shape[:2]
-    G, P = np.empty_like(R), np.empty_like(t)
-    for j, p in enumerate(parents):
-        if p < 0:
-            G[:, j], P[:, j] = R[:, j], t[:, j]
-        else:
-            G[:, j] = G[:, p] @ R[:, j]
-            P[:, j] = P[:, p] + np.einsum("fab,fb->fa", G[:, p], t[:, j])
-    return P, G
-
-
-def _with_end_sites(bvh: BVH, P, G, rest):
-    """Append each End Site as a joint (its parent's rotation, placed by its offset)."""
+def _with_end_sites(bvh: BVH, P, G):
+    """Append each End Site as a joint (its parent's rotation, placed by its offset): ``(P, G, parents)``
+    for ``P (F, J, 3)``, ``G (F, J, 3, 3)``."""
     ends = sorted(bvh.end_sites)
     if not ends:
-        return P, G, rest, list(bvh.parents)
+        return P, G, list(bvh.parents)
     off = np.stack([bvh.end_sites[j] for j in ends])
     P_end = P[:, ends] + np.einsum("fkab,kb->fka", G[:, ends], off)
-    return (np.concatenate([P, P_end], 1), np.concatenate([G, G[:, ends]], 1),
-            np.concatenate([rest, rest[ends] + off]), list(bvh.parents) + ends)
+    return np.concatenate([P, P_end], 1), np.concatenate([G, G[:, ends]], 1), list(bvh.parents) + ends
 
 
 def resample(R, t, fps_in: float, fps_out: float = FPS):
@@ -297,14 +286,13 @@ def import_bvh(path: str | os.PathLike, joint_map=None, up: str = "auto", floor:
         raise ValueError(f"floor must be 'feet' (put the feet on z = 0) or 'keep', got {floor!r}")
     bvh = path if isinstance(path, BVH) else read_bvh(path)
     map_name, m = resolve_map(bvh, joint_map)
-    rest_file = bvh.rest_positions()
-    up = _detect_up(_with_end_sites(bvh, rest_file[None], np.eye(3)[None, None].repeat(len(rest_file), 1),
-                                    rest_file)[2], m) if up == "auto" else up
+    rest_file = bvh.rest_positions()[None]            # every channel at zero: identity rotations
+    rest = _with_end_sites(bvh, rest_file, np.broadcast_to(np.eye(3), rest_file.shape + (3,)))[0][0]
+    up = _detect_up(rest, m) if up == "auto" else up
     A = UP_AXES[up]
     R_loc, t_loc = bvh.local_transforms()
     R_loc, t_loc = resample(R_loc, t_loc, bvh.fps, fps)
-    P, G = _fk_local(bvh.parents, R_loc, t_loc)
-    P, G, rest, parents = _with_end_sites(bvh, P, G, rest_file)
+    P, G, parents = _with_end_sites(bvh, *bvh_forward_kinematics(bvh.parents, R_loc, t_loc))
     P, G = P @ A.T, A @ G @ A.T                      # into our axes
     rest = rest @ A.T
     ours_rest = rest_joints().double().numpy()
