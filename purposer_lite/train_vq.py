@@ -137,7 +137,7 @@ def finetune_vq(model: MotionVQ, split: dict, steps: int = 300, lr: float = 3e-3
     with reproducible(seed):                  # deterministic kernels: one seed, one result
         info = train_vq(tuned, split, cfg, device=next(model.parameters()).device, on_step=on_step,
                         progress=progress, fit_normalizer=refit_normalizer)
-    return tuned, info
+    return tuned, dict(info, config=asdict(cfg), refit_normalizer=refit_normalizer)
 
 
 def load_vq(path, config: VQConfig | None = None) -> MotionVQ:

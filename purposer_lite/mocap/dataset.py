@@ -20,7 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from data_synth.actions import ACTIONS, Clip
-from data_synth.dataset import OBJECT_LABELS, SPLITS, DatasetConfig, canonicalise, records_to_tensors, write_dataset
+from data_synth.dataset import (OBJECT_LABELS, SPLITS, DatasetConfig, _sha256, canonicalise, records_to_tensors,
+                                write_dataset)
 from data_synth.navigation import resample_path
 from data_synth.scene import Scene
 from data_synth.skeleton import ANKLE_HEIGHT, JOINT_INDEX
@@ -34,12 +35,12 @@ ANKLES = (JOINT_INDEX["left_ankle"], JOINT_INDEX["right_ankle"])
 
 @dataclass(frozen=True)
 class WindowConfig:
-    frames: int = 64                # the tiny preset's clip length
+    frames: int = DatasetConfig.frames                     # the synthetic presets' clip length and scene points
     stride: int = 8
     test_fraction: float = 0.25
-    points_per_clip: int = 512
-    points_per_scene: int = 8192
-    crop_radius: float = 3.0
+    points_per_clip: int = DatasetConfig.points_per_clip
+    points_per_scene: int = DatasetConfig.points_per_scene
+    crop_radius: float = DatasetConfig.crop_radius
 
     def validate(self):
         for k in ("frames", "stride", "points_per_clip", "points_per_scene"):
@@ -61,7 +62,7 @@ def foot_contact(joints: np.ndarray, fps: int = FPS) -> np.ndarray:
 
 
 def empty_room(motion: ImportedMotion, scene_id: int):
-    """A furniture-free room around the take, and the take moved into it: ``(scene, root, joints)``."""
+    """A furniture-free room around the take, and the shift ``(3,)`` that moves the take into it: ``(scene, shift)``."""
     xy = motion.root[:, :2].double().numpy()
     lo, hi = xy.min(0) - ROOM_MARGIN, xy.max(0) + ROOM_MARGIN
     size = np.maximum(hi - lo, 2.0)
@@ -115,10 +116,6 @@ def take_splits(motion: ImportedMotion, cfg: WindowConfig = WindowConfig(), seed
     return {s: records_to_tensors(recs[s]) for s in SPLITS}
 
 
-def _digest(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
-
-
 def bvh_files(inputs) -> list:
     """The BVH files named by ``inputs`` (files, or folders searched recursively), sorted; an error for a
     path that does not exist or a folder with none."""
@@ -154,7 +151,7 @@ def import_dataset(inputs, out: str | os.PathLike, cfg: WindowConfig = WindowCon
         for s in SPLITS:
             records[s] += recs[s]
         scenes.append(dict(scene, split="train"))     # one room holds train and test windows of its take
-        sources.append(dict(file=str(f), sha256=_digest(f), frames=motion.frames, joint_map=motion.info["joint_map"],
+        sources.append(dict(file=str(f), sha256=_sha256(f)[:16], frames=motion.frames, joint_map=motion.info["joint_map"],
                             train_windows=len(recs["train"]), test_windows=len(recs["test"])))
     config = dict(name="mocap", frames=cfg.frames, stride=cfg.stride, test_fraction=cfg.test_fraction,
                   points_per_clip=cfg.points_per_clip, points_per_scene=cfg.points_per_scene,
