@@ -1,5 +1,14 @@
-"""Repository-wide pytest hooks: the JupyterLab browser tests run last, after nbval has executed
-the notebooks (and filled the model cache they read)."""
+"""Repository-wide pytest hooks.
+
+- The notebooks train at a quarter of their step budgets under the test suite
+  (``$PURPOSER_LITE_BUDGET``, read by ``purposer_lite.training.budget``; nbval's kernels inherit it):
+  every notebook still trains, shows and asserts its results, and the suite fits in 15 minutes on
+  2 CPU cores. ``PURPOSER_LITE_BUDGET=1 python -m pytest ...`` runs them at their full budgets.
+- The JupyterLab browser tests run last, after nbval has executed the notebooks (and filled the
+  model cache they read)."""
+import os
+
+os.environ.setdefault("PURPOSER_LITE_BUDGET", "0.25")
 
 
 def pytest_configure(config):

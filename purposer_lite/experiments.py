@@ -87,6 +87,15 @@ class Budget:
     prior_steps: int | None = None
     post_steps: int | None = None
 
+    def scaled(self) -> "Budget":
+        """This budget with its step counts times ``training.budget_scale()`` (``$PURPOSER_LITE_BUDGET``:
+        the test suite runs the notebooks' Table 1 and 2 at a share of their steps)."""
+        from .training import budget
+
+        s = lambda v: None if v is None else budget(v)
+        return replace(self, gpt_steps=budget(self.gpt_steps), vq_steps=s(self.vq_steps), prior_steps=s(self.prior_steps),
+                       post_steps=s(self.post_steps))
+
 
 BUDGETS = {
     "full": Budget(gpt_steps=1800, max_clips=None, apd_cases=10),

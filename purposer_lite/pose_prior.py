@@ -10,7 +10,7 @@ the Frechet distance between the encoder means of two sets of frames.
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import torch
 from torch import nn
@@ -20,7 +20,7 @@ from data_synth.skeleton import NUM_JOINTS
 
 from . import metrics
 from .checkpoint import CheckpointError, load_checkpoint, load_state
-from .training import train_or_load
+from .training import budget, train_or_load
 
 POSE_DIM = (NUM_JOINTS - 1) * 6
 
@@ -30,7 +30,7 @@ class PosePriorConfig:
     hidden: int = 256
     latent: int = 16
     kl_weight: float = 1e-3
-    steps: int = 1500          # about 10 s on 2 CPU cores
+    steps: int = field(default_factory=lambda: budget(1500))   # about 10 s on 2 CPU cores
     batch_size: int = 512
     lr: float = 2e-3
     seed: int = 0

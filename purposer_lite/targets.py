@@ -17,7 +17,7 @@ its generated bodies; candidates that collide with other furniture are rejected.
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import torch
 import torch.nn.functional as F
@@ -34,7 +34,7 @@ from data_synth.stats import body_surface_from_motion
 
 from . import distributed
 from .features import motion_joints
-from .training import one_cycle, train_or_load
+from .training import budget, one_cycle, train_or_load
 
 TARGET_ACTIONS = ("sit", "lie", "stand_up")
 POSE_DIM = 3 + NUM_JOINTS * 6
@@ -46,7 +46,7 @@ class TargetConfig:
     latent: int = 8
     width: int = 256
     beta: float = 1.0           # KL weight (0.02 left holes in the prior: half-seated "lying" poses)
-    steps: int = 3000
+    steps: int = field(default_factory=lambda: budget(3000))
     batch_size: int = 128
     lr: float = 2e-3
     seed: int = 0

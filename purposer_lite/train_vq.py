@@ -8,7 +8,7 @@ Loss = feature MSE (normalised 6D rotations, root height and velocity)
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import torch
 from tqdm.auto import tqdm
@@ -16,14 +16,14 @@ from tqdm.auto import tqdm
 from . import distributed
 from .autoencoder import MotionVQ, VQConfig
 from .checkpoint import CheckpointError, load_checkpoint, load_state
-from .training import default_device, one_cycle, train_or_load
+from .training import budget, default_device, one_cycle, train_or_load
 from .features import features_to_motion, motion_joints, motion_to_features
 from .quantizer import ProductQuantizer
 
 
 @dataclass(frozen=True)
 class VQTrainConfig:
-    steps: int = 2000           # about 3 minutes on 2 CPU cores with the tiny preset
+    steps: int = field(default_factory=lambda: budget(2000))   # about 3 minutes on 2 CPU cores, tiny preset
     batch_size: int = 32
     lr: float = 3e-3
     w_pos: float = 20.0
@@ -118,9 +118,9 @@ def evaluate_vq(model: MotionVQ, split: dict, batch_size: int = 256) -> dict:
                 codes_used_frac=ProductQuantizer.usage_fraction(idx, K).tolist())
 
 
-def finetune_vq(model: MotionVQ, split: dict, steps: int = 300, lr: float = 3e-3, seed: int = 0,
+def finetune_vq(model: MotionVQ, split: dict, steps: int | None = None, lr: float = 3e-3, seed: int = 0,
                 refit_normalizer: bool = True, progress: bool = True, on_step=None):
-    """A copy of ``model`` trained ``steps`` more steps on ``split``; ``model`` itself is left as it was.
+    """A copy of ``model`` trained ``steps`` more steps (default 300, ``training.budget``) on ``split``; ``model`` itself is left as it was.
     Returns ``(copy, info)``.
 
     The normaliser is refitted to ``split`` by default: real motion moves joints that synthetic motion
@@ -133,6 +133,7 @@ def finetune_vq(model: MotionVQ, split: dict, steps: int = 300, lr: float = 3e-3
     from .checkpoint import reproducible
 
     tuned = copy.deepcopy(model)
+    steps = budget(300) if steps is None else steps
     cfg = VQTrainConfig(steps=steps, lr=lr, reset_every=0, seed=seed)
     with reproducible(seed):                  # deterministic kernels: one seed, one result
         info = train_vq(tuned, split, cfg, device=next(model.parameters()).device, on_step=on_step,

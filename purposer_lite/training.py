@@ -1,12 +1,41 @@
 """What every trainer shares: the device, the learning-rate schedule, and "train once, then load
 from the cache" (:func:`train_or_load`), used by the auto-encoder, the GPTs, the pose prior and the
-target-pose model alike."""
+target-pose model alike; and the step budget the test suite shrinks (:func:`budget`)."""
 from __future__ import annotations
+
+import math
+import os
 
 import torch
 
 from . import distributed
 from .checkpoint import cache_dir, config_key, load_checkpoint, load_state, reproducible, save_checkpoint
+
+
+BUDGET_ENV = "PURPOSER_LITE_BUDGET"
+
+
+def budget_scale() -> float:
+    """The share of their step budgets that the trainers' defaults run: ``$PURPOSER_LITE_BUDGET``, a
+    number in (0, 1], or 1 when it is unset. The test suite sets it (``conftest.py``) so that the
+    notebooks train smaller models under nbval; users leave it unset."""
+    text = os.environ.get(BUDGET_ENV, "").strip()
+    if not text:
+        return 1.0
+    try:
+        scale = float(text)
+    except ValueError:
+        scale = float("nan")
+    if not (math.isfinite(scale) and 0 < scale <= 1):
+        raise ValueError(f"{BUDGET_ENV}={text!r}: it must be a number in (0, 1], the share of the default "
+                         f"training steps to run (unset: 1)")
+    return scale
+
+
+def budget(steps: int) -> int:
+    """``steps`` times :func:`budget_scale`, rounded, at least 1: the default step count of a trainer
+    (``VQTrainConfig``, ``GPTTrainConfig``, ...) and of the notebooks' explicit budgets."""
+    return max(1, round(steps * budget_scale()))
 
 
 def default_device() -> torch.device:
