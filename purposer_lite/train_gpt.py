@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import torch
@@ -13,12 +13,12 @@ from .autoencoder import MotionVQ
 from .checkpoint import CheckpointError, load_checkpoint, load_state, model_digest
 from .conditioning import TargetSteps, conditions_from_split
 from .gpt import GPTConfig, PurposerGPT, fit_odometry
-from .training import default_device, one_cycle, train_or_load
+from .training import budget, default_device, one_cycle, train_or_load
 
 
 @dataclass(frozen=True)
 class GPTTrainConfig:
-    steps: int = 1800           # about 2 minutes on 2 CPU cores with the tiny preset
+    steps: int = field(default_factory=lambda: budget(1800))   # about 2 minutes on 2 CPU cores, tiny preset
     batch_size: int = 32
     lr: float = 2e-3
     weight_decay: float = 0.01
