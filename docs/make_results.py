@@ -8,6 +8,7 @@
     python -m purposer_lite.bench mocap --bvh ../shared/mocap/cmu_131_02.bvh --json > docs/results/bench_mocap.json
     build.json: build_seconds of data_synth build per preset ({preset: {build_seconds: [...], bytes, clips}})
     train_ddp.json: python -m purposer_lite.train STAGE --data DIR, one process and under torchrun (their JSON lines)
+    test_suite.json, test_suite_full_budget.json: python docs/test_timing.py LOG (the README's test command, timed)
     python docs/make_results.py --commit COMMIT --machine "2 cores, ..."
 
 Every figure in the page comes from those files; the page says which commit and machine gave them.
@@ -144,6 +145,18 @@ def main(argv=None) -> int:
                    f"{mo['windows']['train']} windows of one take are little data.\n")
         if mo.get("note"):
             out.append(f"Measured with {mo['note']}.\n")
+    ts, tf = _load("test_suite.json"), _load("test_suite_full_budget.json")
+    if ts:
+        out.append(f"## The test command (`{ts['command']}`){_when(ts)}\n")
+        out.append("| budget (`PURPOSER_LITE_BUDGET`) | model cache | passed | skipped | pytest s | wall s | notebook cells s |"
+                   "\n|---|---|---|---|---|---|---|")
+        for t in (ts, tf):
+            if t:
+                c = t["counts"]
+                out.append(f"| {t['budget']} | {t['cache']} | {c.get('passed', 0)} | {c.get('skipped', 0)} | "
+                           f"{t['pytest_seconds']:.0f} | {_f(t.get('wall_seconds'), 4)} | {t['slowest_notebook_cells_seconds']:.0f} |")
+        slow = ", ".join(f"{x['test']} {x['seconds']:.0f} s" for x in ts["slowest"][:5])
+        out.append(f"\nSlowest at budget {ts['budget']}: {slow}.\n")
     t0, t1 = _load("table1.json"), _load("table1_seed1.json")
     if t0 and t1:
         out.append("## Table 1, two seeds (the run-to-run spread)\n")

@@ -142,6 +142,7 @@ def bench_gpt(args) -> dict:
                 contact_002=r(inter["contact_002"]),
                 apd=r(inter["apd"]),
                 target_follow_slope=r(inter["target_follow_slope"]), target_follow_lateral_cm=r(inter["target_follow_lateral_cm"]),
+                target_follow_slope_by_start=inter["target_follow_slope_by_start"],
                 goal_follow_slope=r(loco["goal_follow_slope"]), goal_follow_lateral_cm=r(loco["goal_follow_lateral_cm"]),
                 locomotion={k: r(v) for k, v in loco.items()}, interaction={k: r(v) for k, v in inter.items()},
                 steps=train.steps, test_clips=len(test_idx), vq_checkpoint=vinfo["path"])

@@ -175,8 +175,10 @@ def condition_following(gpt: PurposerGPT, vq: MotionVQ, ds, split: str = "test",
 
     Returns ``slope``: the mean of ``r`` along the shift (1: the motion ends where it is told,
     0: the condition is ignored), ``lateral_cm``: the mean size of ``r`` across the shift, times
-    ``shift``, in cm (motion sideways of the request), and ``clips``. Keys are prefixed
-    ``target_follow_`` for a target-pose model and ``goal_follow_`` for a goal model."""
+    ``shift``, in cm (motion sideways of the request), and ``clips``; ``slope_by_start``: the same
+    slope over the clips whose unmoved end lies under 0.5 m, 0.5-1 m and over 1 m from their start
+    (a window that starts at the seat, its body already sitting down, has little room to follow).
+    Keys are prefixed ``target_follow_`` for a target-pose model and ``goal_follow_`` for a goal model."""
     if gpt.cfg.target == "none":
         raise ValueError("condition_following needs a model conditioned on a target pose or a goal")
     if not shift > 0 or k < 1:
@@ -212,8 +214,14 @@ def condition_following(gpt: PurposerGPT, vq: MotionVQ, ds, split: str = "test",
         along.append(r[:, axis])
         across.append(r[:, 1 - axis].abs() * shift * 100)
     key = "target_follow_" if pose else "goal_follow_"
+    per_clip = torch.stack(along).mean(0)                                              # (B,) both axes
+    start = sub["root"][:, -1, :2].norm(dim=-1)                                        # end's distance from start (m)
+    bins = {"under_0.5_m": start < 0.5, "0.5_to_1_m": (start >= 0.5) & (start < 1.0), "over_1_m": start >= 1.0}
+    by_start = {name: dict(slope=None if not m.any() else round(float(per_clip[m].mean()), 4), clips=int(m.sum()))
+                for name, m in bins.items()}
     return {key + "slope": float(torch.cat(along).mean()), key + "lateral_cm": float(torch.cat(across).mean()),
-            key + "clips": len(clips), key + "shift_m": shift, key + "samples_per_clip": k}
+            key + "clips": len(clips), key + "shift_m": shift, key + "samples_per_clip": k,
+            key + "slope_by_start": by_start}
 
 
 class _SplitView:

@@ -166,6 +166,9 @@ def test_condition_following_known_answers(debug_dataset, monkeypatch, follow):
         assert out[key + "slope"] == pytest.approx(follow, abs=1e-5)
         assert out[key + "lateral_cm"] == pytest.approx(0.0, abs=1e-4)
         assert out[key + "clips"] > 0
+        by = out[key + "slope_by_start"]                  # every bin that has clips has the same slope here
+        assert sum(b["clips"] for b in by.values()) == out[key + "clips"]
+        assert all(b["slope"] == pytest.approx(follow, abs=1e-4) for b in by.values() if b["clips"])
     with pytest.raises(ValueError, match="needs a model conditioned"):
         evaluate.condition_following(PurposerGPT(GPTConfig(groups=2, codes=8, steps=32, n_layer=1, n_embd=16, n_head=2)),
                                      vq, debug_dataset)
