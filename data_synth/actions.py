@@ -5,9 +5,10 @@ planted feet, lower onto a seat, lie back, rise, hold), posed with leg IK, and a
 clip is a window of it, the way HUMANISE clips are short motions around one
 interaction:
 
-- sit and lie clips end in the interaction (held a few frames, sometimes up to a second); the performance
+- sit and lie clips end in the interaction (held a few frames, sometimes up to 0.6 s); the performance
   starts 0.3 to 2.5 m from the seat or bed, anywhere around it and facing anywhere,
-  so the window may start standing, mid-stride or mid-turn;
+  so the window may start standing, mid-stride or mid-turn, but always upright: never
+  already lowering onto the seat, where nothing would be left for the target pose to decide;
 - walk clips are windows of a longer walk from a standstill to a standstill: its start, its
   end, or a random offset, so they may start or end mid-stride;
 - stand_up clips start seated (held a random time), idle clips start standing.
@@ -278,9 +279,16 @@ def _lower(walk, seated, rng, overlap: int = 0):
 
 
 def _final_hold(rng) -> int:
-    """Frames an interaction is held at the end of its clip: mostly a few, sometimes up to a second
-    (then the clip starts later in the performance, close to the seat, often mid-turn)."""
-    return int(rng.integers(1, 7)) if rng.random() < 0.6 else int(rng.integers(7, 50))
+    """Frames an interaction is held at the end of its clip: mostly a few, sometimes up to 0.6 s
+    (then the clip starts later in the performance, closer to the seat, often mid-turn).
+
+    No longer: with holds up to 49 frames, a 64-frame sit clip could start with the body already
+    lowering onto the seat, where its first frames decide where it ends and the target pose has
+    nothing left to say; on such clips (the root settled before latent step 12, 18 % of the test
+    sit / lie clips) the interaction model moved its end 0.40 cm per cm its target moved, against
+    0.78 on the clips that still walk there, and it learned from them that the target matters less.
+    With the cap, its slope over all test sit / lie clips went from 0.69 to 0.81 (tiny, seed 0)."""
+    return int(rng.integers(1, 7)) if rng.random() < 0.6 else int(rng.integers(7, 19))
 
 
 def _sit(scene, grid, obj, style, rng):

@@ -91,8 +91,9 @@ def test_bad_requests(scene, grid, rng):
 
 
 def test_clips_are_windows_of_varied_performances():
-    """Sit clips start at many distances from where they end (standing, mid-stride, mid-turn); walk
-    clips sometimes start or end mid-stride; every sit still ends seated on its object."""
+    """Sit clips start at many distances from where they end (standing, mid-stride, mid-turn), always
+    some way before lowering onto the seat; walk clips sometimes start or end mid-stride;
+    every sit still ends seated on its object."""
     from data_synth.navigation import OccupancyGrid
     from data_synth.scene import generate_scene
 
@@ -104,10 +105,14 @@ def test_clips_are_windows_of_varied_performances():
             sit = generate_clip(scene, grid, "sit", np.random.default_rng([sid, k]))
             dist.append(float(np.linalg.norm(sit.root[-1, :2] - sit.root[0, :2])))
             assert sit.body_contact[-1]
+            # every sit clip has at least 16 frames (8 latent steps) before the pelvis sinks 10 cm into the
+            # lowering, so where it ends is still to be decided (with holds up to 49 frames: from frame 5)
+            z = sit.root[:, 2]
+            assert int(np.argmax(z < z[0] - 0.1)) >= 16, (sid, k, z)
             walk = generate_clip(scene, grid, "walk", np.random.default_rng([sid, k, 1]))
             v = np.linalg.norm(np.diff(walk.root[:, :2], axis=0), axis=1) * 30
             first_speed.append(v[0]), last_speed.append(v[-1])
-    assert min(dist) < 0.7 and max(dist) > 1.2, sorted(dist)
+    assert min(dist) < 0.8 and max(dist) > 1.2, sorted(dist)       # the seated pelvis lies 0.45 m or more from an upright start
     assert max(first_speed) > 0.8 and min(first_speed) < 0.3       # some start mid-stride, some from a standstill
     assert max(last_speed) > 0.5                                    # some end mid-stride
 
