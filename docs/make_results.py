@@ -37,6 +37,15 @@ def _f(v, nd=3):
     return "-" if v is None else (f"{v:.{nd}g}" if isinstance(v, float) else str(v))
 
 
+def _by_start(g) -> str:
+    """``; by how far the clip's end lies from its start: ...`` from bench gpt's ``target_follow_slope_by_start``."""
+    by = g.get("target_follow_slope_by_start")
+    if not by:
+        return ""
+    parts = [f"{k.replace('_', ' ')} {v['slope']:.2f} ({v['clips']} clips)" for k, v in by.items() if v["clips"]]
+    return "; by how far each clip's end lies from its start: " + ", ".join(parts)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--commit", required=True, help="the commit the figures were measured on")
@@ -47,7 +56,7 @@ def main(argv=None) -> int:
            f"differ by 2-4x in speed: compare figures of one section, or sections of one commit.\n"]
     s = _load("data_stats.json")
     if s:
-        out.append("## The dataset (`python -m data_synth stats DIR --json`)\n")
+        out.append(f"## The dataset (`python -m data_synth stats DIR --json`){_when(s)}\n")
         out.append(f"{s['clips']} clips of {s['frames']} frames; built in {_f(s.get('build_seconds'))} s; ground truth: "
                    f"non-collision {s['gt_noncollision']:.4f}, contact within 2 cm {s['gt_contact_002']:.3f}, "
                    f"foot skate {s['foot_skate']:.2g} m/s.\n")
@@ -154,7 +163,8 @@ def main(argv=None) -> int:
             if t:
                 c = t["counts"]
                 out.append(f"| {t['budget']} | {t['cache']} | {c.get('passed', 0)} | {c.get('skipped', 0)} | "
-                           f"{t['pytest_seconds']:.0f} | {_f(t.get('wall_seconds'), 4)} | {t['slowest_notebook_cells_seconds']:.0f} |")
+                           f"{t['pytest_seconds']:.0f} | {_f(t.get('wall_seconds'), 4)} ({t.get('wall_of', 'the command')}) | "
+                           f"{t['slowest_notebook_cells_seconds']:.0f} |")
         slow = ", ".join(f"{x['test']} {x['seconds']:.0f} s" for x in ts["slowest"][:5])
         out.append(f"\nSlowest at budget {ts['budget']}: {slow}.\n")
     t0, t1 = _load("table1.json"), _load("table1_seed1.json")
@@ -174,7 +184,7 @@ def main(argv=None) -> int:
     if g:
         out.append("## What the models do not do yet\n")
         out.append(f"The interaction model follows a moved target pose only partly: `target_follow_slope` "
-                   f"{g['target_follow_slope']:.2f} (1 would follow it fully) and its samples end "
+                   f"{g['target_follow_slope']:.2f} (1 would follow it fully{_by_start(g)}) and its samples end "
                    f"{g['target_err_cm']:.1f} cm from the target on average, against about 4.5 cm for the auto-encoder's "
                    f"own reconstructions. The locomotion model follows its goal (`goal_follow_slope` "
                    f"{g['goal_follow_slope']:.2f}) and its path ({g['path_err_cm']:.1f} cm).\n")
