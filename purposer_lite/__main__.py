@@ -4,7 +4,7 @@ import sys
 
 from data_synth.checks import seed_arg
 
-from .training import device_arg
+from .training import budget_scale, device_arg
 
 
 def main(argv=None) -> int:
@@ -24,6 +24,7 @@ def main(argv=None) -> int:
     from .demo import DEFAULT_COMMANDS, run_demo
     from .long_term import CommandError
     try:
+        budget_scale()                        # a bad $PURPOSER_LITE_BUDGET stops here, before any work
         res = run_demo(a.out, DEFAULT_COMMANDS if a.commands is None else a.commands, a.seed, a.scene, progress=not a.quiet,
                        log=(lambda *_: None) if a.quiet else print, device=a.device)
     except (CommandError, DatasetError, CheckpointError, ValueError, KeyError, OSError) as e:

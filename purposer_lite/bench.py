@@ -286,6 +286,8 @@ def main(argv=None) -> int:
 
     from .checkpoint import CheckpointError
     try:
+        from .training import budget_scale
+        budget_scale()                        # a bad $PURPOSER_LITE_BUDGET stops here, before any work
         out = {"vq": bench_vq, "gpt": bench_gpt, "sample": bench_sample, "long": bench_long, "mocap": bench_mocap}[a.cmd](a)
     except (DatasetError, CheckpointError, ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)

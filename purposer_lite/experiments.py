@@ -291,6 +291,8 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     try:
         check_writable(a.out)                 # before the training, not after
+        from .training import budget_scale
+        budget_scale()                        # a bad $PURPOSER_LITE_BUDGET stops here, before the dataset
         ds = load(a.data) if a.data else load_or_build("tiny", progress=not a.json)
         budget = BUDGETS[a.budget]
         if a.table == "table1":

@@ -49,7 +49,8 @@ def pose_features(rot6d: torch.Tensor) -> torch.Tensor:
 class PoseVAE(nn.Module):
     """One frame's body pose -> a ``latent``-dim Gaussian -> the pose again."""
 
-    def __init__(self, cfg: PosePriorConfig = PosePriorConfig()):
+    def __init__(self, cfg: PosePriorConfig | None = None):
+        cfg = PosePriorConfig() if cfg is None else cfg
         super().__init__()
         self.cfg = cfg
         H = cfg.hidden
@@ -101,8 +102,9 @@ def train_pose_prior(model: PoseVAE, rot6d: torch.Tensor, progress: bool = True)
     return dict(train_seconds=time.perf_counter() - t0, steps=cfg.steps, final_recon=rec)
 
 
-def pretrained_pose_prior(ds, cfg: PosePriorConfig = PosePriorConfig(), progress: bool = True, retrain: bool = False):
+def pretrained_pose_prior(ds, cfg: PosePriorConfig | None = None, progress: bool = True, retrain: bool = False):
     """The pose VAE for ``ds`` (train split), from the cache when trained before: ``(model, info)``."""
+    cfg = PosePriorConfig() if cfg is None else cfg
     return train_or_load("pose_prior", cfg.to_dict(), (ds.manifest["config_hash"],), lambda: PoseVAE(cfg),
                          lambda m: train_pose_prior(m, ds.train["rot6d"], progress), cfg.seed, retrain, device="cpu")
 

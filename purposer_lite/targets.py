@@ -98,7 +98,8 @@ def from_object_frame(vec, origin, yaw):
 
 
 class TargetPoseVAE(nn.Module):
-    def __init__(self, cfg: TargetConfig = TargetConfig()):
+    def __init__(self, cfg: TargetConfig | None = None):
+        cfg = TargetConfig() if cfg is None else cfg
         super().__init__()
         self.cfg = cfg
         W, Z = cfg.width, cfg.latent
@@ -173,7 +174,8 @@ def train_targets(model: TargetPoseVAE, x, c, on_step=None, progress=True) -> di
     return dict(train_seconds=time.perf_counter() - t0, steps=cfg.steps, poses=len(x), batch_per_rank=cfg.batch_size // world.size)
 
 
-def pretrained_targets(ds, cfg: TargetConfig = TargetConfig(), progress=True, retrain=False, on_step=None):
+def pretrained_targets(ds, cfg: TargetConfig | None = None, progress=True, retrain=False, on_step=None):
+    cfg = TargetConfig() if cfg is None else cfg
     def fit(model):
         x, c = target_training_set(ds)
         return train_targets(model, x, c, on_step=on_step, progress=progress)

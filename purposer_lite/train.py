@@ -96,6 +96,8 @@ def main(argv=None) -> int:
     from .checkpoint import CheckpointError
     from .distributed import teardown, world
     try:
+        from .training import budget_scale
+        budget_scale()                        # a bad $PURPOSER_LITE_BUDGET stops here, before any work
         out = run(a)
     except (DatasetError, CheckpointError, ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)

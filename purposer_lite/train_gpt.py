@@ -67,10 +67,11 @@ class _Loss(torch.nn.Module):
         return self.model.nll(idx, cond, inputs=inputs)
 
 
-def train_gpt(model: PurposerGPT, idx: torch.Tensor, split: dict, cfg: GPTTrainConfig = GPTTrainConfig(),
+def train_gpt(model: PurposerGPT, idx: torch.Tensor, split: dict, cfg: GPTTrainConfig | None = None,
               device=None, on_step=None, progress: bool = True, desc: str = "GPT", vq: MotionVQ | None = None) -> dict:
     """Train ``model`` on the indices ``idx`` of ``split``'s clips; ``vq`` (the auto-encoder that made
     them) is needed by a model that reads the target pose as indices (``GPTConfig.target_code``)."""
+    cfg = GPTTrainConfig() if cfg is None else cfg
     device = torch.device(device) if device is not None else default_device()
     if model.cfg.target_code and vq is None:
         raise ValueError("this GPT reads target poses as indices (target_code): pass the auto-encoder, train_gpt(..., vq=vq)")
@@ -125,10 +126,11 @@ def load_gpt(path, config: GPTConfig | None = None) -> PurposerGPT:
     return load_state(PurposerGPT(cfg), blob, path)
 
 
-def pretrained_gpt(ds, vq: MotionVQ, vq_path: str, cfg: GPTConfig, train: GPTTrainConfig = GPTTrainConfig(),
+def pretrained_gpt(ds, vq: MotionVQ, vq_path: str, cfg: GPTConfig, train: GPTTrainConfig | None = None,
                    idx: torch.Tensor | None = None, device=None, on_step=None, progress: bool = True,
                    retrain: bool = False, desc: str = "GPT"):
     """A GPT trained on ``ds`` (indices from ``vq``), from the cache when one was trained before."""
+    train = GPTTrainConfig() if train is None else train
     if vq_path is None or not Path(vq_path).is_file():
         raise CheckpointError(f"vq_path {vq_path} is not a file: pass the checkpoint the auto-encoder was loaded from "
                               f"(`pretrained_vq(ds)[1]['path']`)")

@@ -51,13 +51,14 @@ class _Loss(torch.nn.Module):
         return vq_losses(self.model, x, root, joints, self.w_pos)[0]
 
 
-def train_vq(model: MotionVQ, split: dict, cfg: VQTrainConfig = VQTrainConfig(), device=None, on_step=None,
+def train_vq(model: MotionVQ, split: dict, cfg: VQTrainConfig | None = None, device=None, on_step=None,
              progress: bool = True, fit_normalizer: bool = True) -> dict:
     """Train ``model`` on a dataset split (``ds.train``). Returns a summary dict.
 
     ``on_step(step, losses)`` is called after every step (a notebook draws a live curve with it).
     The normaliser is fitted on this split first (``fit_normalizer=False`` keeps the model's: fine-tuning).
     """
+    cfg = VQTrainConfig() if cfg is None else cfg
     device = torch.device(device) if device is not None else default_device()
     torch.manual_seed(cfg.seed)
     feats = motion_to_features(split["root"], split["rot6d"])
@@ -151,13 +152,14 @@ def load_vq(path, config: VQConfig | None = None) -> MotionVQ:
     return load_state(MotionVQ(cfg), blob, path)
 
 
-def pretrained_vq(ds, cfg: VQConfig = VQConfig(), train: VQTrainConfig = VQTrainConfig(), device=None,
+def pretrained_vq(ds, cfg: VQConfig = VQConfig(), train: VQTrainConfig | None = None, device=None,
                   on_step=None, progress: bool = True, retrain: bool = False):
     """The auto-encoder for ``ds`` trained with ``train``, from the cache if one was trained before.
 
     The cache key covers the model config, the training config and the dataset's config hash,
     so any change retrains. Returns ``(model, info)``.
     """
+    train = VQTrainConfig() if train is None else train
     return train_or_load("vq", cfg.to_dict(), (asdict(train), ds.manifest["config_hash"]), lambda: MotionVQ(cfg),
                          lambda m: train_vq(m, ds.train, train, device=device, on_step=on_step, progress=progress),
                          train.seed, retrain, meta=dict(data=ds.manifest["config_hash"]), device=device)

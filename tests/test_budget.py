@@ -33,3 +33,17 @@ def test_a_bad_budget_names_the_variable(monkeypatch, text):
     monkeypatch.setenv(BUDGET_ENV, text)
     with pytest.raises(ValueError, match=rf"PURPOSER_LITE_BUDGET={text!r}.*\(0, 1\]"):
         GPTTrainConfig()
+
+
+@pytest.mark.parametrize("args", [("purposer_lite", "demo", "--out", "{tmp}/demo"),
+                                  ("purposer_lite.experiments", "table1", "--out", "{tmp}/t1", "--budget", "tiny")])
+def test_the_commands_name_a_bad_budget_before_any_work(tmp_path, args):
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, PURPOSER_LITE_BUDGET="abc", PURPOSER_LITE_CACHE=str(tmp_path / "cache"))
+    r = subprocess.run([sys.executable, "-m", *(a.format(tmp=tmp_path) for a in args)], env=env, capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 1 and "PURPOSER_LITE_BUDGET='abc'" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert not (tmp_path / "cache").exists()          # nothing built or trained first
