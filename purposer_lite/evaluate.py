@@ -215,7 +215,7 @@ def condition_following(gpt: PurposerGPT, vq: MotionVQ, ds, split: str = "test",
         across.append(r[:, 1 - axis].abs() * shift * 100)
     key = "target_follow_" if pose else "goal_follow_"
     per_clip = torch.stack(along).mean(0)                                              # (B,) both axes
-    start = sub["root"][:, -1, :2].norm(dim=-1)                                        # end's distance from start (m)
+    start = (sub["root"][:, -1, :2] - sub["root"][:, 0, :2]).norm(dim=-1)              # end's distance from start (m)
     bins = {"under_0.5_m": start < 0.5, "0.5_to_1_m": (start >= 0.5) & (start < 1.0), "over_1_m": start >= 1.0}
     by_start = {name: dict(slope=None if not m.any() else round(float(per_clip[m].mean()), 4), clips=int(m.sum()))
                 for name, m in bins.items()}

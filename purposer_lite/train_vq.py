@@ -121,8 +121,8 @@ def evaluate_vq(model: MotionVQ, split: dict, batch_size: int = 256) -> dict:
 
 def finetune_vq(model: MotionVQ, split: dict, steps: int | None = None, lr: float = 3e-3, seed: int = 0,
                 refit_normalizer: bool = True, progress: bool = True, on_step=None):
-    """A copy of ``model`` trained ``steps`` more steps (default 300, ``training.budget``) on ``split``; ``model`` itself is left as it was.
-    Returns ``(copy, info)``.
+    """A copy of ``model`` trained ``steps`` more steps (default ``training.budget(300)``) on ``split``;
+    ``model`` itself is left as it was. Returns ``(copy, info)``.
 
     The normaliser is refitted to ``split`` by default: real motion moves joints that synthetic motion
     keeps almost still, and their features, divided by the synthetic data's tiny spread, swamp the loss
