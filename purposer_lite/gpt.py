@@ -240,16 +240,20 @@ class PurposerGPT(nn.Module):
         return (cond.path if cfg.path != "none" else None), q, (nxt - ar + 1).float(), has
 
     def odometry_features(self, pos, steer, t0: int = 0):
-        """``ODO_DIM`` features of steps ``t0 .. t0 + n - 1`` from ``pos (B, n, 2)``, the body's position
+        """The embedded :meth:`odometry_inputs`, ``(B, n, C)``."""
+        return self.odo_enc(self.odometry_inputs(pos, steer, t0))
+
+    def odometry_inputs(self, pos, steer, t0: int = 0):
+        """``ODO_DIM`` numbers for steps ``t0 .. t0 + n - 1`` from ``pos (B, n, 2)``, the body's position
         at the start of each (odometry), and the ``steer`` of :meth:`steer`: the position, the path's
-        next point and the next target relative to it, the steps to that target (a fraction of T')."""
+        next point and the next target relative to it, the same per step left, the steps to that target
+        (a fraction of T'), and whether there is one."""
         path, q, tau, has = steer
         sl = slice(t0, t0 + pos.shape[1])
         to_path = path[:, sl] - pos if path is not None else torch.zeros_like(pos)
         h = has[:, sl, None].float()
         to_q = (q[:, sl] - pos.repeat(1, 1, 2)) * h
-        f = torch.cat([pos, to_path, to_q, to_q / tau[:, sl, None], tau[:, sl, None] / self.cfg.steps * h, h], -1)
-        return self.odo_enc(f)
+        return torch.cat([pos, to_path, to_q, to_q / tau[:, sl, None], tau[:, sl, None] / self.cfg.steps * h, h], -1)
 
     def embed_target_codes(self, codes):
         """``(B, T', G)`` target indices, -1 where a step carries none -> ``(B, T', C)`` (zero there)."""

@@ -326,3 +326,41 @@ def test_move_target_and_seat_axis(debug_dataset):
     assert np.allclose(w[1] - w[0], obj.surface_world("seat")[2], atol=1e-5)              # back in the room: the seat's axis
     with pytest.raises(ValueError, match="has no object"):
         seat_axis(debug_dataset, "test", int((d["object_id"] < 0).nonzero()[0]))
+
+
+def test_fit_odometry_recovers_known_displacements():
+    from purposer_lite.gpt import fit_odometry
+    g = torch.Generator().manual_seed(0)
+    table = torch.randn(3, 11, 2, generator=g) * 0.05                 # metres per step, per book and code
+    idx = torch.randint(0, 11, (400, T, 3), generator=g)
+    step = table[torch.arange(3), idx].sum(-2)                        # (N, T', 2)
+    pos = torch.cumsum(step, 1)                                       # where each step ends
+    root = torch.zeros(400, 2 * T, 3)
+    root[:, 1::2, :2] = pos                                           # the last frame of each 2-frame step
+    root[:, 0::2, :2] = pos - step / 2
+    fit = fit_odometry(idx, root, 11, ridge=1e-6)
+    pred = fit[torch.arange(3), idx].sum(-2)                          # books' shares may trade a constant
+    assert torch.allclose(pred, step, atol=1e-4)
+    with pytest.raises(ValueError, match="does not match"):
+        fit_odometry(idx, root[:, :-2], 11)
+
+
+def test_odometry_inputs_point_at_the_next_target():
+    from purposer_lite.gpt import ODO_DIM
+    m, c = model("interaction"), make_cond(B=1)
+    mask = torch.zeros(1, T, dtype=torch.bool)
+    mask[0, [3, T - 1]] = True                                        # T = {3, last}
+    tgt = torch.zeros(1, T, TARGET_DIM)
+    tgt.view(1, T, -1, 3)[0, 3, :, :2] = torch.tensor([0.5, 0.0])     # every joint at (0.5, 0) at step 3
+    tgt.view(1, T, -1, 3)[0, -1, :, :2] = torch.tensor([1.0, 0.2])
+    c = replace(c, target=tgt, target_mask=mask)
+    pos = torch.full((1, T, 2), 0.47)                                 # the body 3 cm short in x at every step
+    f = m.odometry_inputs(pos, m.steer(c, T, 1, pos.device))
+    assert f.shape == (1, T, ODO_DIM)
+    to_q = f[0, :, 4:8]                                               # pelvis and feet minus the position
+    assert torch.allclose(to_q[:4], torch.tensor([0.03, -0.47]).repeat(2).expand(4, 4), atol=1e-6)  # steps 0..3: step 3's
+    assert torch.allclose(to_q[4:], torch.tensor([0.53, -0.27]).repeat(2).expand(T - 4, 4), atol=1e-6)
+    assert torch.allclose(f[0, :, 8:12], to_q / torch.tensor([4, 3, 2, 1, 4, 3, 2, 1.0])[:, None], atol=1e-6)
+    assert torch.allclose(f[0, :, 12], torch.tensor([4, 3, 2, 1, 4, 3, 2, 1.0]) / T)        # steps to it, of T'
+    assert torch.equal(f[0, :, 13], torch.ones(T))                                          # every step has one
+    assert torch.equal(f[0, :, :2], pos[0]) and torch.equal(f[0, :, 2:4], torch.zeros(T, 2))  # no path: zeros
