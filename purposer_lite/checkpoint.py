@@ -21,7 +21,7 @@ from data_synth.files import atomic_write
 FORMAT = 1
 # Part of every cache key: raise it when a change to the training code changes the weights that the
 # same configs give, so that caches made before it are not read as if they held today's models.
-WEIGHTS_VERSION = 2
+WEIGHTS_VERSION = 3
 
 
 class CheckpointError(RuntimeError):

@@ -35,8 +35,12 @@ seen from there: the path's point of step t minus ``p_t``, the next target's pel
 of T) minus ``p_t``, and the steps left until it. A token sequence encodes velocities; to end at a
 target the model must know how far it has come, and summing 30 token embeddings in its head is
 beyond a 3-layer GPT trained on 2,500 clips (without it, the interaction model's samples ended
-38 cm from their target pose and moved 0.45 cm for every cm the target moved). It is causal in
-the tokens: it reads past tokens only, the same way in training and in sampling.
+38 cm from their target pose and moved 0.45 cm for every cm the target moved). The offsets also
+enter saturated, ``tanh(10 d)`` (and ``tanh(30 d)`` for the path), through a small MLP: the last few
+centimetres decide where a body sits, and a linear map of metres weighs them by their size (tiny
+preset, interaction model: the samples' end moved 0.81 cm per cm of target with a linear map, 0.84
+to 0.88 with these; see docs/results/bench_gpt.json). It is causal in the tokens: it reads past
+tokens only, the same way in training and in sampling.
 """
 from __future__ import annotations
 
@@ -54,7 +58,9 @@ from .conditioning import TARGET_DIM, Conditions, PointNet
 from .features import FRAMES_PER_STEP
 
 FEET = [JOINT_INDEX["left_ankle"], JOINT_INDEX["right_ankle"]]
-ODO_DIM = 14      # odometry features per step: position, to the path, to the next target's pelvis and feet, the same per step left, steps to it, has one
+ODO_DIM = 22      # odometry features per step: position, to the path, to the next target's pelvis and feet, the same per step left,
+                  # steps to it, has one; then saturating copies of the offsets to the target and the path (``odometry_inputs``)
+ODO_GAINS = (10.0, 10.0, 30.0)   # 1/m: tanh(10 d) for the target's offsets, tanh(10 d) and tanh(30 d) for the path's
 
 MODES = {"scene": ("none", "prompt", "feature"), "action": ("none", "prompt", "feature"),
          "path": ("none", "feature", "stream"), "target": ("none", "pose", "xy"),
@@ -192,7 +198,8 @@ class PurposerGPT(nn.Module):
             # displacement (m, clip frame) of the body during a step, per book and code: fitted to the data
             # (``fit_odometry``) before training, stored with the weights; summed over books
             self.register_buffer("odo_table", torch.zeros(cfg.groups, cfg.codes, 2))
-            self.odo_enc = nn.Linear(ODO_DIM, C)
+            # an MLP, not one linear map: a linear map of offsets in metres weighs a 5 cm miss a twentieth of a 1 m one
+            self.odo_enc = nn.Sequential(nn.Linear(ODO_DIM, C), nn.GELU(), nn.Linear(C, C))
         self.blocks = nn.ModuleList(Block(cfg, causal=True) for _ in range(cfg.n_layer))
         self.ln_f = nn.LayerNorm(C)
         self.head = nn.Linear(C, cfg.groups * cfg.codes)        # G factorised heads, one matmul
@@ -247,13 +254,15 @@ class PurposerGPT(nn.Module):
         """``ODO_DIM`` numbers for steps ``t0 .. t0 + n - 1`` from ``pos (B, n, 2)``, the body's position
         at the start of each (odometry), and the ``steer`` of :meth:`steer`: the position, the path's
         next point and the next target relative to it, the same per step left, the steps to that target
-        (a fraction of T'), and whether there is one."""
+        (a fraction of T'), whether there is one, then ``tanh(g d)`` of the offsets ``d`` (gains ``ODO_GAINS``)."""
         path, q, tau, has = steer
         sl = slice(t0, t0 + pos.shape[1])
         to_path = path[:, sl] - pos if path is not None else torch.zeros_like(pos)
         h = has[:, sl, None].float()
         to_q = (q[:, sl] - pos.repeat(1, 1, 2)) * h
-        return torch.cat([pos, to_path, to_q, to_q / tau[:, sl, None], tau[:, sl, None] / self.cfg.steps * h, h], -1)
+        gq, gp1, gp2 = ODO_GAINS                     # near the goal a few cm decide: the same offsets, saturating
+        return torch.cat([pos, to_path, to_q, to_q / tau[:, sl, None], tau[:, sl, None] / self.cfg.steps * h, h,
+                          torch.tanh(gq * to_q), torch.tanh(gp1 * to_path), torch.tanh(gp2 * to_path)], -1)
 
     def embed_target_codes(self, codes):
         """``(B, T', G)`` target indices, -1 where a step carries none -> ``(B, T', C)`` (zero there)."""

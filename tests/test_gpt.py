@@ -346,7 +346,7 @@ def test_fit_odometry_recovers_known_displacements():
 
 
 def test_odometry_inputs_point_at_the_next_target():
-    from purposer_lite.gpt import ODO_DIM
+    from purposer_lite.gpt import ODO_DIM, ODO_GAINS
     m, c = model("interaction"), make_cond(B=1)
     mask = torch.zeros(1, T, dtype=torch.bool)
     mask[0, [3, T - 1]] = True                                        # T = {3, last}
@@ -364,3 +364,5 @@ def test_odometry_inputs_point_at_the_next_target():
     assert torch.allclose(f[0, :, 12], torch.tensor([4, 3, 2, 1, 4, 3, 2, 1.0]) / T)        # steps to it, of T'
     assert torch.equal(f[0, :, 13], torch.ones(T))                                          # every step has one
     assert torch.equal(f[0, :, :2], pos[0]) and torch.equal(f[0, :, 2:4], torch.zeros(T, 2))  # no path: zeros
+    assert torch.allclose(f[0, :, 14:18], torch.tanh(ODO_GAINS[0] * to_q))
+    assert abs(float(f[0, 0, 14]) - math.tanh(0.3)) < 1e-6             # a 3 cm miss: 0.29 of the saturating range
