@@ -38,8 +38,8 @@ beyond a 3-layer GPT trained on 2,500 clips (without it, the interaction model's
 38 cm from their target pose and moved 0.45 cm for every cm the target moved). The offsets also
 enter saturated, ``tanh(10 d)`` (and ``tanh(30 d)`` for the path), through a small MLP: the last few
 centimetres decide where a body sits, and a linear map of metres weighs them by their size (tiny
-preset, interaction model: the samples' end moved 0.81 cm per cm of target with a linear map, 0.84
-to 0.88 with these; see docs/results/bench_gpt.json). It is causal in the tokens: it reads past
+preset, interaction model, seed 0: the samples' end moved 0.81 cm per cm of target with a linear
+map, 0.84 with these; docs/results/bench_gpt.json). It is causal in the tokens: it reads past
 tokens only, the same way in training and in sampling.
 """
 from __future__ import annotations
