@@ -39,8 +39,14 @@ beyond a 3-layer GPT trained on 2,500 clips (without it, the interaction model's
 enter saturated, ``tanh(10 d)`` (and ``tanh(30 d)`` for the path), through a small MLP: the last few
 centimetres decide where a body sits, and a linear map of metres weighs them by their size (tiny
 preset, interaction model, seed 0: the samples' end moved 0.81 cm per cm of target with a linear
-map, 0.84 with these; docs/results/bench_gpt.json). It is causal in the tokens: it reads past
-tokens only, the same way in training and in sampling.
+map, 0.84 with these). In sampling ``p_t`` is the table's estimate from the sampled tokens. In
+training it is the same estimate (``odometry_train="tokens"``, the locomotion model) or where the
+data's body really was (``"data"``, ``train_gpt.step_displacements``, the interaction model): then the
+model learns that the offsets it reads are exact and steers by them rather than discounting them as
+noise (0.84 -> 0.88 cm per cm, see there). Not for the locomotion model: its path gives an offset at
+every step, which it learns to copy, and the table's 3 cm of drift at test time then costs it 0.8 nats
+of likelihood (1.04 -> 1.86) for a path error it already keeps under 2 cm. It is causal in the tokens:
+``p_t`` reads steps before t only.
 """
 from __future__ import annotations
 
@@ -64,7 +70,7 @@ ODO_GAINS = (10.0, 10.0, 30.0)   # 1/m: tanh(10 d) for the target's offsets, tan
 
 MODES = {"scene": ("none", "prompt", "feature"), "action": ("none", "prompt", "feature"),
          "path": ("none", "feature", "stream"), "target": ("none", "pose", "xy"),
-         "target_via": ("prompt", "feature", "stream")}
+         "target_via": ("prompt", "feature", "stream"), "odometry_train": ("tokens", "data")}
 
 
 @dataclass(frozen=True)
@@ -84,6 +90,7 @@ class GPTConfig:
     target_via: str = "prompt"  # prompt | feature | stream
     target_code: bool = False   # also give the target pose as its stage-1 indices (our addition)
     odometry: bool = False      # tell each step where the past tokens have taken the body (our addition)
+    odometry_train: str = "tokens"   # what it reads in training: the tokens' estimate (as in sampling) | the data's
 
     def __post_init__(self):
         check_sizes("GPTConfig", 1, groups=self.groups, steps=self.steps, n_layer=self.n_layer, n_head=self.n_head,
@@ -128,11 +135,12 @@ class GPTConfig:
     @classmethod
     def interaction(cls, **kw):
         """Row 8: future stream, scene prompt, target pose, no path (plus action and first pose),
-        with the target pose also given as indices (``target_code``, our addition: Table 1 row 9) and odometry.
+        with the target pose also given as indices (``target_code``, our addition: Table 1 row 9) and odometry,
+        trained on where the data's body really went (``odometry_train="data"``, see the module docstring).
         (Its overfitting is held back by ``GPTTrainConfig.corrupt``, not dropout, whose masks cost 10 % of
         a CPU training step.)"""
         return cls(**{**dict(scene="prompt", action="prompt", target="pose", target_via="stream", target_code=True,
-                             odometry=True), **kw})
+                             odometry=True, odometry_train="data"), **kw})
 
 
 class SelfAttention(nn.Module):
@@ -349,13 +357,15 @@ class PurposerGPT(nn.Module):
 
     # --- full forward ---------------------------------------------------------------------------
     def forward(self, idx, cond: Conditions | None = None, steps: int | None = None, tok_override=None,
-                g0_override=None, layer: int | None = None):
+                g0_override=None, layer: int | None = None, displacement=None):
         """Logits ``(B, T', G, K)`` for every step of ``idx (B, T', G)`` (teacher forcing).
 
         ``steps`` is the length of the per-step conditions when ``idx`` is only a prefix of
         the sequence (default ``T'``). ``tok_override`` / ``g0_override`` replace the token
         embeddings / stream input (used to measure dependency maps by gradients, ``masks.py``);
         ``layer`` returns the step features ``(B, T', C)`` after that causal layer (1-based) instead.
+        ``displacement (B, T', 2)``: how far each step of ``idx`` really moved the body, for the odometry
+        (training reads the data's, see :meth:`nll`); default the table's estimate from the indices.
         """
         B, Tp = idx.shape[:2]
         steps = steps or Tp
@@ -369,7 +379,11 @@ class PurposerGPT(nn.Module):
         tok = self.embed_tokens(idx) if tok_override is None else tok_override           # (B, T', C)
         inp = torch.cat([self.start.expand(B, 1, -1), tok[:, :-1]], 1) + add              # predicts z_0..z_{T'-1}
         if self.cfg.odometry:                 # step t is told where z_0..z_{t-1} took the body (causal)
-            track = self.step_displacement(idx).cumsum(1)                                 # (B, T', 2) after each step
+            if displacement is None:
+                displacement = self.step_displacement(idx)
+            elif displacement.shape != (B, Tp, 2):
+                raise ValueError(f"displacement must be ({B}, {Tp}, 2), got {tuple(displacement.shape)}")
+            track = displacement.cumsum(1)                                                # (B, T', 2) after each step
             pos = torch.cat([torch.zeros_like(track[:, :1]), track[:, :-1]], 1)           # at the start of each step
             inp = inp + self.odometry_features(pos, self.steer(cond, steps, B, idx.device))
         x = torch.cat([prompts, inp], 1)
@@ -385,12 +399,15 @@ class PurposerGPT(nn.Module):
         logits = self.head(self.ln_f(x[:, P:]))
         return logits.view(B, Tp, self.cfg.groups, self.cfg.codes)
 
-    def nll(self, idx, cond=None, mask=None, skip: int = 0, inputs=None):
+    def nll(self, idx, cond=None, mask=None, skip: int = 0, inputs=None, displacement=None):
         """Mean negative log-likelihood (nats per index) of ``idx`` over valid steps ``>= skip``.
 
         ``inputs`` (training): the indices to read as the past instead of ``idx`` (corrupted ones,
-        see ``train_gpt.corrupt``); odometry still reads ``idx``, where the body really went."""
-        logits = self(idx, cond, tok_override=None if inputs is None else self.embed_tokens(inputs))
+        see ``train_gpt.corrupt``); odometry still reads ``idx``, where the body really went, or
+        ``displacement (B, T', 2)``, the data's own per-step root displacement (training, see
+        ``train_gpt.step_displacements``)."""
+        logits = self(idx, cond, tok_override=None if inputs is None else self.embed_tokens(inputs),
+                      displacement=displacement)
         ce = F.cross_entropy(logits.flatten(0, 2), idx.flatten(), reduction="none").view(idx.shape)  # (B, T', G)
         w = torch.ones(idx.shape[:2], device=idx.device) if mask is None else mask.float()
         w = w.clone()

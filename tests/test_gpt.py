@@ -366,3 +366,61 @@ def test_odometry_inputs_point_at_the_next_target():
     assert torch.equal(f[0, :, :2], pos[0]) and torch.equal(f[0, :, 2:4], torch.zeros(T, 2))  # no path: zeros
     assert torch.allclose(f[0, :, 14:18], torch.tanh(ODO_GAINS[0] * to_q))
     assert abs(float(f[0, 0, 14]) - math.tanh(0.3)) < 1e-6             # a 3 cm miss: 0.29 of the saturating range
+
+
+def test_step_displacements_known_answer():
+    from purposer_lite.train_gpt import step_displacements
+    root = torch.zeros(2, 2 * T, 3)
+    root[0, :, 0] = 0.01 * torch.arange(2 * T)                        # 1 cm a frame along x
+    root[1, :, 1] = -0.03 * torch.arange(2 * T) ** 2                  # accelerating along -y
+    d = step_displacements(root, T)
+    assert d.shape == (2, T, 2)
+    assert torch.allclose(d[0, 0], torch.tensor([0.01, 0.0])) and torch.allclose(d[0, 1:], torch.tensor([0.02, 0.0]).expand(T - 1, 2))
+    assert torch.allclose(d.sum(1), root[:, -1, :2], atol=1e-6)       # the steps add up to where the clip ends
+    with pytest.raises(ValueError, match="latent steps"):
+        step_displacements(root[:, :-1], T)
+
+
+def test_odometry_reads_given_displacements_causally():
+    """``displacement=`` replaces the table's estimate in the odometry, step t reading steps < t only;
+    a wrong shape is refused by name."""
+    m, c = model("interaction"), make_cond()
+    idx = torch.randint(0, 11, (2, T, 3), generator=torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        m.odo_table.normal_(0, 0.05)
+        table = m.step_displacement(idx)
+        assert torch.allclose(m(idx, c), m(idx, c, displacement=table), atol=1e-6)
+        moved = table.clone()
+        moved[:, 4] += 0.1                                             # step 4 went 10 cm further
+        a, b = m(idx, c, displacement=table), m(idx, c, displacement=moved)
+    assert torch.allclose(a[:, :5], b[:, :5], atol=1e-6)               # steps 0..4 cannot know yet
+    assert not torch.allclose(a[:, 5:], b[:, 5:], atol=1e-4)           # the steps after it do
+    with pytest.raises(ValueError, match="displacement must be"):
+        m(idx, c, displacement=table[:, :-1])
+
+
+def test_training_odometry_reads_the_data(debug_dataset, monkeypatch):
+    """With ``odometry_train="data"`` (the interaction model) train_gpt hands the loss the clips' own per-step
+    root displacement for the odometry; with ``"tokens"`` (the locomotion model) none (the table's estimate)."""
+    from purposer_lite.autoencoder import MotionVQ, VQConfig
+    from purposer_lite.train_gpt import GPTTrainConfig, encode_split, gpt_config_for, step_displacements, train_gpt
+
+    vq = MotionVQ(VQConfig(width=16, blocks=1, groups=2, codes=8, code_dim=2)).eval()
+    idx = encode_split(vq, debug_dataset.train)
+    m = PurposerGPT(gpt_config_for(vq, debug_dataset.frames, GPTConfig.interaction(n_layer=1, n_embd=16, n_head=2, point_width=8)))
+    seen, orig = [], m.nll
+    monkeypatch.setattr(m, "nll", lambda idx, cond, **kw: (seen.append(kw["displacement"]), orig(idx, cond, **kw))[1])
+    train_gpt(m, idx, debug_dataset.train, GPTTrainConfig(steps=3, batch_size=4), device="cpu", progress=False, vq=vq)
+    true = step_displacements(debug_dataset.train["root"], idx.shape[1])
+    assert len(seen) == 3
+    for d in seen:                                                    # each batch's rows are rows of the data's
+        assert d.shape == (4, idx.shape[1], 2)
+        assert all(any(torch.equal(row, t) for t in true) for row in d)
+    loco = PurposerGPT(gpt_config_for(vq, debug_dataset.frames, GPTConfig.locomotion(n_layer=1, n_embd=16, n_head=2, point_width=8)))
+    seen.clear()
+    orig = loco.nll
+    monkeypatch.setattr(loco, "nll", lambda idx, cond, **kw: (seen.append(kw["displacement"]), orig(idx, cond, **kw))[1])
+    train_gpt(loco, idx, debug_dataset.train, GPTTrainConfig(steps=2, batch_size=4), device="cpu", progress=False)
+    assert seen == [None, None]
+    with pytest.raises(ValueError, match="odometry_train"):
+        GPTConfig(odometry=True, odometry_train="truth")
