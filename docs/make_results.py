@@ -169,14 +169,18 @@ def main(argv=None) -> int:
         out.append(f"\nSlowest at budget {ts['budget']}: {slow}.\n")
     t0, t1 = _load("table1.json"), _load("table1_seed1.json")
     if t0 and t1:
-        out.append("## Table 1, two seeds (the run-to-run spread)\n")
+        out.append(f"## Table 1, two seeds (the run-to-run spread){_when(t1)}\n")
+        if t1.get("note"):
+            out.append(t1["note"] + "\n")
         out.append("| row | non-coll. seed 0 | seed 1 | NLL seed 0 | seed 1 | contact 2 cm seed 0 | seed 1 | "
                    "follow slope seed 0 | seed 1 |\n|---|---|---|---|---|---|---|---|---|")
-        for a, b in zip(t0["rows"], t1["rows"]):
+        by0 = {r["row"]: r for r in t0["rows"]}
+        pairs = {r["row"]: (by0[r["row"]], r) for r in t1["rows"] if r["row"] in by0}    # seed 1 may hold some rows only
+        for a, b in pairs.values():
             out.append(f"| {a['row']} | {a['noncollision']:.4f} | {b['noncollision']:.4f} | {a['nll']:.3f} | {b['nll']:.3f} | "
                        f"{a['contact_002']:.3f} | {b['contact_002']:.3f} | {_f(a.get('follow_slope'))} | {_f(b.get('follow_slope'))} |")
-        r1 = [r["noncollision"] for r in (t0["rows"][0], t1["rows"][0])]
-        full = [r["noncollision"] for r in (t0["rows"][8], t1["rows"][8])]
+        r1 = [r["noncollision"] for r in pairs[1]]
+        full = [r["noncollision"] for r in pairs[9]]
         out.append(f"\nNon-collision of the unconditioned row 1 against our full interaction model (row 9): "
                    f"{r1[0]:.4f} / {r1[1]:.4f} against {full[0]:.4f} / {full[1]:.4f}; the gap "
                    f"({min(full) - max(r1):.4f} at its smallest) against the spread between seeds "
