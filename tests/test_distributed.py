@@ -14,6 +14,11 @@ from purposer_lite.distributed import World
 
 # float32 gradients summed in another order (per shard, then averaged by DDP): a few ulps per step
 TOLERANCE = 1e-5
+# except the PointNet's MLP: its max over points hands each channel's gradient to one winning point, and two points
+# within rounding of each other can swap (measured: 1.4e-4 on the interaction GPT after 10 steps, every other
+# parameter under 1e-6); that the shards' gradients average to the global batch's exactly is
+# test_shard_gradients_average_to_the_global_batch's
+POINTNET, POINTNET_TOLERANCE = "scene_enc.mlp.", 1e-3
 
 
 def _free_port() -> int:
@@ -53,8 +58,10 @@ def test_two_gloo_processes_train_what_one_process_trains(debug_dataset_dir, tmp
         # the same cache key: the number of processes is not part of what the weights depend on
         assert os.path.basename(a["checkpoint"]) == os.path.basename(b["checkpoint"])
         sa, sb = _state(a["checkpoint"]), _state(b["checkpoint"])
-        gap = max(float((sa[k].double() - sb[k].double()).abs().max()) for k in sa)
+        gaps = {k: float((sa[k].double() - sb[k].double()).abs().max()) for k in sa}
+        gap = max(v for k, v in gaps.items() if not k.startswith(POINTNET))
         assert gap < TOLERANCE, f"{stage[0]}: 2 processes and 1 process differ by {gap}"
+        assert max([v for k, v in gaps.items() if k.startswith(POINTNET)], default=0.0) < POINTNET_TOLERANCE
         if stage == ["vq"]:
             vq = ["--vq", a["checkpoint"]]         # both GPT runs read the indices of one auto-encoder
 
@@ -83,3 +90,29 @@ def test_train_cli_rejects_bad_arguments(debug_dataset_dir, tmp_path, capsys):
         assert "no CUDA device" in capsys.readouterr().err
     assert main(["vq", "--data", str(tmp_path / "missing")]) == 1
     assert "no dataset directory" in capsys.readouterr().err
+
+
+def test_shard_gradients_average_to_the_global_batch(debug_dataset):
+    """What DDP computes (each rank's loss on its shard, gradients averaged) is the global batch's gradient, in
+    float64 to 1e-12: conditions, corrupted inputs and the odometry's displacements are sharded row for row."""
+    from purposer_lite.autoencoder import MotionVQ, VQConfig
+    from purposer_lite.conditioning import conditions_from_split
+    from purposer_lite.gpt import GPTConfig, PurposerGPT
+    from purposer_lite.train_gpt import encode_split, gpt_config_for, step_displacements
+
+    torch.manual_seed(0)
+    vq = MotionVQ(VQConfig(width=16, blocks=1, groups=2, codes=8, code_dim=2)).eval()
+    split = debug_dataset.train
+    idx = encode_split(vq, split)[:16]
+    cond = conditions_from_split(split, idx.shape[1], vq=vq).index(slice(0, 16))
+    cond = Conditions(**{k: (v.double() if v is not None and v.is_floating_point() else v) for k, v in cond.__dict__.items()})
+    disp = step_displacements(split["root"][:16], idx.shape[1]).double()
+    m = PurposerGPT(gpt_config_for(vq, debug_dataset.frames, GPTConfig.interaction(n_layer=1, n_embd=16, n_head=2,
+                                                                                   point_width=8))).double().train()
+
+    def grads(world):
+        m.zero_grad()
+        m.nll(world.shard(idx), world.shard(cond), inputs=world.shard(idx), displacement=world.shard(disp)).backward()
+        return [p.grad.clone() for p in m.parameters() if p.grad is not None]
+    full, halves = grads(World(0, 1)), [grads(World(r, 2)) for r in (0, 1)]
+    assert max(float((a - (b + c) / 2).abs().max()) for a, b, c in zip(full, *halves)) < 1e-12
