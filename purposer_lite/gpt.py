@@ -41,7 +41,7 @@ centimetres decide where a body sits, and a linear map of metres weighs them by 
 preset, interaction model, seed 0: the samples' end moved 0.81 cm per cm of target with a linear
 map, 0.84 with these). In sampling ``p_t`` is the table's estimate from the sampled tokens. In
 training it is the same estimate (``odometry_train="tokens"``, the locomotion model) or where the
-data's body really was (``"data"``, ``train_gpt.step_displacements``, the interaction model): then the
+data's body really was (``"data"``, ``step_displacements``, the interaction model): then the
 model learns that the offsets it reads are exact and steers by them rather than discounting them as
 noise (0.84 -> 0.88 cm per cm, see there). Not for the locomotion model: its path gives an offset at
 every step, which it learns to copy, and the table's 3 cm of drift at test time then costs it 0.8 nats
@@ -101,6 +101,8 @@ class GPTConfig:
         for k, allowed in MODES.items():
             if getattr(self, k) not in allowed:
                 raise ValueError(f"GPTConfig.{k} must be one of {allowed}, got {getattr(self, k)!r}")
+        if self.odometry_train == "data" and not self.odometry:
+            raise ValueError("GPTConfig.odometry_train='data' needs odometry=True (it says what the odometry reads)")
         if self.target_code and self.target != "pose":
             raise ValueError(f"GPTConfig.target_code needs target='pose', got target={self.target!r}")
         if self.n_embd % self.n_head:
@@ -403,9 +405,9 @@ class PurposerGPT(nn.Module):
         """Mean negative log-likelihood (nats per index) of ``idx`` over valid steps ``>= skip``.
 
         ``inputs`` (training): the indices to read as the past instead of ``idx`` (corrupted ones,
-        see ``train_gpt.corrupt``); odometry still reads ``idx``, where the body really went, or
+        see ``train_gpt.corrupt``); odometry still reads ``idx``, the steps really taken, or
         ``displacement (B, T', 2)``, the data's own per-step root displacement (training, see
-        ``train_gpt.step_displacements``)."""
+        :func:`step_displacements`)."""
         logits = self(idx, cond, tok_override=None if inputs is None else self.embed_tokens(inputs),
                       displacement=displacement)
         ce = F.cross_entropy(logits.flatten(0, 2), idx.flatten(), reduction="none").view(idx.shape)  # (B, T', G)
@@ -459,6 +461,24 @@ class PurposerGPT(nn.Module):
         return self.head(self.ln_f(x))[:, 0].view(x.shape[0], self.cfg.groups, self.cfg.codes)
 
 
+def step_displacements(root: torch.Tensor, steps: int) -> torch.Tensor:
+    """How far the root moves in each latent step, ``(N, T', 2)`` (m, clip frame, from the origin), of
+    roots ``(N, T, 3)`` at ``T / steps`` frames a step: what ``fit_odometry`` fits, and what the odometry
+    reads in training with ``GPTConfig.odometry_train="data"``.
+
+    In sampling the odometry can only estimate the body's position from the tokens (``fit_odometry``'s
+    table, about 3 cm off after 32 steps). Trained on that estimate, the model learns that its reading
+    of the offset to the target is that noisy and discounts it; trained on where the body really went,
+    it learns that the offset is exact and steers by it (tiny preset, interaction model, seed 0: the
+    samples' end moved 0.88 cm per cm of target against 0.84, and ended 7.2 cm from the target's pelvis
+    against 8.6)."""
+    if root.dim() != 3 or steps < 1 or root.shape[1] < steps or root.shape[1] % steps:
+        raise ValueError(f"root {tuple(root.shape)} does not make {steps} latent steps")
+    f = root.shape[1] // steps
+    pos = root[:, f - 1::f, :2]
+    return torch.diff(pos, dim=1, prepend=torch.zeros_like(pos[:, :1]))
+
+
 @torch.no_grad()
 def fit_odometry(idx: torch.Tensor, root: torch.Tensor, codes: int, factor: int = FRAMES_PER_STEP, ridge: float = 1.0) -> torch.Tensor:
     """The displacement table ``(G, K, 2)`` of ``GPTConfig.odometry``: least squares (ridge ``ridge``) of
@@ -467,8 +487,7 @@ def fit_odometry(idx: torch.Tensor, root: torch.Tensor, codes: int, factor: int 
     N, Tp, G = idx.shape
     if root.shape[:2] != (N, Tp * factor):
         raise ValueError(f"root {tuple(root.shape)} does not match indices {tuple(idx.shape)} at {factor} frames a step")
-    pos = root[:, factor - 1::factor, :2].double()                                   # (N, T', 2) end of each step
-    y = torch.diff(pos, dim=1, prepend=torch.zeros_like(pos[:, :1])).flatten(0, 1)   # (N T', 2)
+    y = step_displacements(root.double(), Tp).flatten(0, 1)                          # (N T', 2), in float64 as before
     cols = (idx + torch.arange(G) * codes).flatten(0, 1)                              # (N T', G) one-hot columns
     xtx = torch.zeros(G * codes, G * codes, dtype=torch.float64)
     ones = torch.ones(cols.shape[0], G, dtype=torch.float64)

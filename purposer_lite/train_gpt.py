@@ -12,7 +12,7 @@ from . import distributed
 from .autoencoder import MotionVQ
 from .checkpoint import CheckpointError, load_checkpoint, load_state, model_digest
 from .conditioning import TargetSteps, conditions_from_split
-from .gpt import GPTConfig, PurposerGPT, fit_odometry
+from .gpt import GPTConfig, PurposerGPT, fit_odometry, step_displacements
 from .training import budget, default_device, one_cycle, train_or_load
 
 
@@ -49,23 +49,6 @@ def encode_split(vq: MotionVQ, split: dict, batch_size: int = 256) -> torch.Tens
     return torch.cat(out)
 
 
-def step_displacements(root: torch.Tensor, steps: int) -> torch.Tensor:
-    """How far the root moves in each latent step, ``(N, T', 2)`` (m, clip frame, from the origin), of
-    roots ``(N, T, 3)`` at ``T / steps`` frames a step: what the odometry reads in training.
-
-    In sampling the odometry can only estimate the body's position from the tokens (``fit_odometry``'s
-    table, about 3 cm off after 32 steps). Trained on that estimate, the model learns that its reading
-    of the offset to the target is that noisy and discounts it; trained on where the body really went,
-    it learns that the offset is exact and steers by it (tiny preset, interaction model, seed 0: the
-    samples' end moved 0.88 cm per cm of target against 0.84, and ended 7.2 cm from the target's pelvis
-    against 8.6)."""
-    f = root.shape[1] // steps
-    if root.dim() != 3 or root.shape[1] != steps * f or f < 1:
-        raise ValueError(f"root {tuple(root.shape)} does not make {steps} latent steps")
-    pos = root[:, f - 1::f, :2]
-    return torch.diff(pos, dim=1, prepend=torch.zeros_like(pos[:, :1]))
-
-
 def gpt_config_for(vq: MotionVQ, frames: int, base: GPTConfig) -> GPTConfig:
     """Fill the GPT's G, K and T' from the auto-encoder and the clip length."""
     from dataclasses import replace
@@ -93,7 +76,7 @@ def train_gpt(model: PurposerGPT, idx: torch.Tensor, split: dict, cfg: GPTTrainC
     if model.cfg.target_code and vq is None:
         raise ValueError("this GPT reads target poses as indices (target_code): pass the auto-encoder, train_gpt(..., vq=vq)")
     torch.manual_seed(cfg.seed)
-    disp = step_displacements(split["root"], idx.shape[1]) if model.cfg.odometry_train == "data" and model.cfg.odometry else None
+    disp = step_displacements(split["root"], idx.shape[1]) if model.cfg.odometry_train == "data" else None
     if model.cfg.odometry:
         model.odo_table.copy_(fit_odometry(idx, split["root"], model.cfg.codes, split["root"].shape[1] // idx.shape[1]))
     model.to(device).train()

@@ -98,7 +98,8 @@ def test_shard_gradients_average_to_the_global_batch(debug_dataset):
     from purposer_lite.autoencoder import MotionVQ, VQConfig
     from purposer_lite.conditioning import conditions_from_split
     from purposer_lite.gpt import GPTConfig, PurposerGPT
-    from purposer_lite.train_gpt import encode_split, gpt_config_for, step_displacements
+    from purposer_lite.gpt import step_displacements
+    from purposer_lite.train_gpt import encode_split, gpt_config_for
 
     torch.manual_seed(0)
     vq = MotionVQ(VQConfig(width=16, blocks=1, groups=2, codes=8, code_dim=2)).eval()

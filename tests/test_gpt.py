@@ -369,7 +369,7 @@ def test_odometry_inputs_point_at_the_next_target():
 
 
 def test_step_displacements_known_answer():
-    from purposer_lite.train_gpt import step_displacements
+    from purposer_lite.gpt import step_displacements
     root = torch.zeros(2, 2 * T, 3)
     root[0, :, 0] = 0.01 * torch.arange(2 * T)                        # 1 cm a frame along x
     root[1, :, 1] = -0.03 * torch.arange(2 * T) ** 2                  # accelerating along -y
@@ -403,7 +403,8 @@ def test_training_odometry_reads_the_data(debug_dataset, monkeypatch):
     """With ``odometry_train="data"`` (the interaction model) train_gpt hands the loss the clips' own per-step
     root displacement for the odometry; with ``"tokens"`` (the locomotion model) none (the table's estimate)."""
     from purposer_lite.autoencoder import MotionVQ, VQConfig
-    from purposer_lite.train_gpt import GPTTrainConfig, encode_split, gpt_config_for, step_displacements, train_gpt
+    from purposer_lite.gpt import step_displacements
+    from purposer_lite.train_gpt import GPTTrainConfig, encode_split, gpt_config_for, train_gpt
 
     vq = MotionVQ(VQConfig(width=16, blocks=1, groups=2, codes=8, code_dim=2)).eval()
     idx = encode_split(vq, debug_dataset.train)
@@ -424,3 +425,5 @@ def test_training_odometry_reads_the_data(debug_dataset, monkeypatch):
     assert seen == [None, None]
     with pytest.raises(ValueError, match="odometry_train"):
         GPTConfig(odometry=True, odometry_train="truth")
+    with pytest.raises(ValueError, match="needs odometry=True"):
+        GPTConfig(odometry_train="data")
