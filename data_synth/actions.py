@@ -148,7 +148,8 @@ def _finish(scene, action, obj, targets, route, frames) -> Clip:
 
 
 def _walk(grid, style, rng, frames):
-    """A walk from a standstill to a standstill, longer than the clip (it is cut at a random offset)."""
+    """A walk from a standstill to a standstill, longer than the clip (it is cut at a random offset);
+    two in five start facing anywhere and turn towards the route first."""
     speed = style.step_length / (style.step_time + style.double_support)
     want = speed * frames / FPS * rng.uniform(1.0, 1.8)
     start = grid.random_free_point(rng)
@@ -164,7 +165,9 @@ def _walk(grid, style, rng, frames):
             break
     route = route_to(route) if route is not None else np.array([start, start])
     d0 = route[1] - route[0]
-    yaw0 = np.arctan2(d0[1], d0[0]) + rng.uniform(-0.3, 0.3)
+    # mostly facing the way out, else facing anywhere and turning on the spot first (a body that has
+    # just stood up from a chair faces away from it, and its next walk may lead back past it)
+    yaw0 = np.arctan2(d0[1], d0[0]) + (rng.uniform(-0.3, 0.3) if rng.random() < 0.6 else rng.uniform(-np.pi, np.pi))
     feet = Feet.standing(start, yaw0, style.stance_width)
     steps, _ = plan_walk(feet, route, style)
     gait = execute_steps(feet, steps, style)

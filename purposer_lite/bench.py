@@ -125,7 +125,9 @@ def bench_gpt(args) -> dict:
         seconds += info["train_seconds"]
         speed = _train_efficiency("gpt", gpt, ds, train.batch_size, info, idx=idx, vq=vq)
         t0 = time.perf_counter()
-        res[name] = dict(evaluate_gpt(gpt, vq, ds, idx=test_idx, seed=args.seed), **condition_following(gpt, vq, ds, seed=args.seed),
+        # each model on the clips it was trained for (the locomotion model: walks and idles)
+        res[name] = dict(evaluate_gpt(gpt, vq, ds, idx=test_idx, seed=args.seed, actions=gpt.cfg.train_actions),
+                         **condition_following(gpt, vq, ds, seed=args.seed),
                          train_seconds=info["train_seconds"], eval_seconds=time.perf_counter() - t0, **speed)
     loco, inter = res["locomotion"], res["interaction"]
     r = lambda v: round(v, 4) if isinstance(v, float) else v

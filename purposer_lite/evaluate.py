@@ -114,12 +114,13 @@ def diversity(root, rot6d, cases: int, k: int) -> dict:
 def evaluate_gpt(gpt: PurposerGPT, vq: MotionVQ, ds, split: str = "test", first_pose: bool = True,
                  apd_cases: int = 10, apd_k: int = 20, seed: int = 0, temperature: float = 1.0, top_k=None,
                  idx: torch.Tensor | None = None, prior=None, max_clips: int | None = None,
-                 return_samples: bool = False) -> dict:
+                 return_samples: bool = False, actions: tuple = ()) -> dict:
     """NLL, path and target errors, physics and APD of samples, one per test clip (K=20 for APD).
 
     ``first_pose``: condition on the first latent step (the first 2 frames), and leave it out of
     the NLL; ``prior``: a ``pose_prior.PoseVAE`` for FD_static against the split's real frames;
-    ``max_clips``: evaluate on that many clips, evenly spread over the split.
+    ``max_clips``: evaluate on that many clips, evenly spread over the split; ``actions``: on the
+    clips of these actions only (empty: every clip).
     """
     if apd_k < 2:
         raise ValueError(f"APD needs apd_k >= 2 samples per case, got {apd_k}")
@@ -127,8 +128,15 @@ def evaluate_gpt(gpt: PurposerGPT, vq: MotionVQ, ds, split: str = "test", first_
     data = ds.splits[split]
     idx = encode_split(vq, data) if idx is None else idx
     clips = torch.arange(len(idx))
-    if max_clips is not None and max_clips < len(idx):
-        clips = torch.linspace(0, len(idx) - 1, max_clips).round().long().unique()
+    if actions:
+        unknown = [a for a in actions if a not in ACTIONS]
+        if unknown:
+            raise ValueError(f"unknown actions {unknown}; actions are {ACTIONS}")
+        clips = torch.isin(data["action"], torch.tensor([ACTIONS.index(a) for a in actions])).nonzero().flatten()
+        if len(clips) == 0:
+            raise ValueError(f"the {split} split has no clip of {actions}")
+    if max_clips is not None and max_clips < len(clips):
+        clips = clips[torch.linspace(0, len(clips) - 1, max_clips).round().long().unique()]
     data = {k: v[clips] for k, v in data.items()}
     idx = idx[clips]
     steps = idx.shape[1]

@@ -13,8 +13,9 @@ every action): future stream; first pose; scene as feature (F) or prompt token (
 target pose (P) or target position (XY); path. Row 9 is ours, not the paper's: row 8 with the
 target pose also given as the auto-encoder's indices (``GPTConfig.target_code``) and odometry
 (``GPTConfig.odometry``), i.e. ``GPTConfig.interaction()``, the configuration the interaction model
-uses; row 10 is row 6 with odometry, ``GPTConfig.locomotion()``. Every row is trained the same way
-(``GPTTrainConfig``, past steps corrupted included).
+uses; row 10 is row 6 with odometry, ``GPTConfig.locomotion()`` trained on every clip as the other rows
+(the demo's locomotion model trains on walks and idles only, ``GPTConfig.train_actions``). Every row is
+trained the same way (``GPTTrainConfig``, past steps corrupted included).
 """
 from __future__ import annotations
 
@@ -69,7 +70,7 @@ TABLE1 = (
         (0.42, 3.13, 73.28, 94.29)),
     Row(9, True, True, "T", "P+idx", False, _ours(GPTConfig.interaction()), (float("nan"),) * 4,
         note="ours: row 8 + the target pose as indices + odometry (the interaction model, GPTConfig.interaction)"),
-    Row(10, True, True, "T", "XY", True, _ours(GPTConfig.locomotion()), (float("nan"),) * 4,
+    Row(10, True, True, "T", "XY", True, _ours(GPTConfig.locomotion(train_actions=())), (float("nan"),) * 4,
         note="ours: row 6 + odometry (the locomotion model, GPTConfig.locomotion)"),
 )
 

@@ -91,6 +91,7 @@ class GPTConfig:
     target_code: bool = False   # also give the target pose as its stage-1 indices (our addition)
     odometry: bool = False      # tell each step where the past tokens have taken the body (our addition)
     odometry_train: str = "tokens"   # what it reads in training: the tokens' estimate (as in sampling) | the data's
+    train_actions: tuple = ()   # the actions whose clips it is trained on (empty: every clip)
 
     def __post_init__(self):
         check_sizes("GPTConfig", 1, groups=self.groups, steps=self.steps, n_layer=self.n_layer, n_head=self.n_head,
@@ -101,6 +102,11 @@ class GPTConfig:
         for k, allowed in MODES.items():
             if getattr(self, k) not in allowed:
                 raise ValueError(f"GPTConfig.{k} must be one of {allowed}, got {getattr(self, k)!r}")
+        if isinstance(self.train_actions, list):
+            object.__setattr__(self, "train_actions", tuple(self.train_actions))
+        if not isinstance(self.train_actions, tuple) or any(a not in ACTIONS for a in self.train_actions):
+            raise ValueError(f"GPTConfig.train_actions must be a tuple of actions from {ACTIONS}, "
+                             f"got {self.train_actions!r}")
         if self.odometry_train == "data" and not self.odometry:
             raise ValueError("GPTConfig.odometry_train='data' needs odometry=True (it says what the odometry reads)")
         if self.target_code and self.target != "pose":
@@ -130,9 +136,11 @@ class GPTConfig:
     @classmethod
     def locomotion(cls, **kw):
         """Row 6: future stream, scene prompt, path, target XY (plus action and first pose), with odometry
-        (our addition, see the module docstring)."""
+        (our addition, see the module docstring), trained on the walk and idle clips only: the planner asks it
+        to walk, and trained on every clip it sat down at the end of half the planner's walks (a path that
+        slows down near a chair is a sit clip's path; the action prompt did not outweigh that)."""
         return cls(**{**dict(scene="prompt", action="prompt", path="stream", target="xy", target_via="stream",
-                             odometry=True), **kw})
+                             odometry=True, train_actions=("walk", "idle")), **kw})
 
     @classmethod
     def interaction(cls, **kw):

@@ -8,6 +8,8 @@ from pathlib import Path
 import torch
 from tqdm.auto import tqdm
 
+from data_synth.actions import ACTIONS
+
 from . import distributed
 from .autoencoder import MotionVQ
 from .checkpoint import CheckpointError, load_checkpoint, load_state, model_digest
@@ -56,6 +58,18 @@ def gpt_config_for(vq: MotionVQ, frames: int, base: GPTConfig) -> GPTConfig:
     return replace(base, groups=vq.cfg.groups, codes=vq.cfg.codes, steps=frames // vq.cfg.downsample)
 
 
+def train_subset(cfg: GPTConfig, idx: torch.Tensor, split: dict):
+    """The clips a GPT of config ``cfg`` trains on: those of ``cfg.train_actions`` (all when it is empty)."""
+    if not cfg.train_actions:
+        return idx, split
+    if len(idx) != len(split["action"]):
+        raise ValueError(f"{len(idx)} index sequences for {len(split['action'])} clips")
+    keep = torch.isin(split["action"], torch.tensor([ACTIONS.index(a) for a in cfg.train_actions]))
+    if not bool(keep.any()):
+        raise ValueError(f"no training clip has an action in {cfg.train_actions}")
+    return idx[keep], {k: v[keep] for k, v in split.items()}
+
+
 class _Loss(torch.nn.Module):
     """The NLL as a module's forward, so that DDP can wrap it."""
 
@@ -76,6 +90,7 @@ def train_gpt(model: PurposerGPT, idx: torch.Tensor, split: dict, cfg: GPTTrainC
     if model.cfg.target_code and vq is None:
         raise ValueError("this GPT reads target poses as indices (target_code): pass the auto-encoder, train_gpt(..., vq=vq)")
     torch.manual_seed(cfg.seed)
+    idx, split = train_subset(model.cfg, idx, split)
     disp = step_displacements(split["root"], idx.shape[1]) if model.cfg.odometry_train == "data" else None
     if model.cfg.odometry:
         model.odo_table.copy_(fit_odometry(idx, split["root"], model.cfg.codes, split["root"].shape[1] // idx.shape[1]))

@@ -172,3 +172,30 @@ def test_condition_following_known_answers(debug_dataset, monkeypatch, follow):
     with pytest.raises(ValueError, match="needs a model conditioned"):
         evaluate.condition_following(PurposerGPT(GPTConfig(groups=2, codes=8, steps=32, n_layer=1, n_embd=16, n_head=2)),
                                      vq, debug_dataset)
+
+
+def test_evaluate_gpt_on_the_clips_of_given_actions(debug_dataset):
+    """``evaluate_gpt(actions=...)`` scores the clips of those actions only (bench gpt scores the locomotion model on
+    the walks and idles it was trained on); an unknown action or one with no clip in the split is refused."""
+    from data_synth.actions import ACTIONS
+    from purposer_lite.autoencoder import MotionVQ, VQConfig
+    from purposer_lite.evaluate import evaluate_gpt
+    from purposer_lite.gpt import GPTConfig, PurposerGPT
+    from purposer_lite.train_gpt import gpt_config_for
+
+    vq = MotionVQ(VQConfig(width=16, blocks=1, groups=2, codes=8, code_dim=2)).eval()
+    gpt = PurposerGPT(gpt_config_for(vq, debug_dataset.frames, GPTConfig.locomotion(n_layer=1, n_embd=16, n_head=2,
+                                                                                     point_width=8))).eval()
+    acts = debug_dataset.train["action"]
+    walkish = torch.isin(acts, torch.tensor([ACTIONS.index("walk"), ACTIONS.index("idle")]))
+    out = evaluate_gpt(gpt, vq, debug_dataset, split="train", actions=("walk", "idle"), apd_cases=2, apd_k=2,
+                       return_samples=True)
+    assert out["samples"] == int(walkish.sum()) < len(acts)
+    assert torch.equal(out["_samples"]["clips"], walkish.nonzero().flatten())
+    assert evaluate_gpt(gpt, vq, debug_dataset, split="train", apd_cases=2, apd_k=2)["samples"] == len(acts)
+    with pytest.raises(ValueError, match="unknown actions \\['dance'\\]"):
+        evaluate_gpt(gpt, vq, debug_dataset, split="train", actions=("dance",))
+    missing = [a for a in ACTIONS if not (acts == ACTIONS.index(a)).any()]
+    if missing:
+        with pytest.raises(ValueError, match="has no clip of"):
+            evaluate_gpt(gpt, vq, debug_dataset, split="train", actions=(missing[0],))

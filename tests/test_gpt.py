@@ -427,3 +427,36 @@ def test_training_odometry_reads_the_data(debug_dataset, monkeypatch):
         GPTConfig(odometry=True, odometry_train="truth")
     with pytest.raises(ValueError, match="needs odometry=True"):
         GPTConfig(odometry_train="data")
+
+
+def test_locomotion_model_trains_on_walks_and_idles_only(debug_dataset, monkeypatch):
+    """``GPTConfig.train_actions``: the locomotion model's batches hold walk and idle clips only (trained on every
+    clip, it sat down at the end of half the planner's walks); the interaction model's hold the other actions too;
+    a config naming an unknown action, or a subset with no clip, is refused."""
+    from data_synth.actions import ACTIONS
+    from purposer_lite.autoencoder import MotionVQ, VQConfig
+    from purposer_lite.train_gpt import GPTTrainConfig, encode_split, gpt_config_for, train_gpt, train_subset
+
+    vq = MotionVQ(VQConfig(width=16, blocks=1, groups=2, codes=8, code_dim=2)).eval()
+    idx = encode_split(vq, debug_dataset.train)
+    small = dict(n_layer=1, n_embd=16, n_head=2, point_width=8)
+    walkish = {ACTIONS.index("walk"), ACTIONS.index("idle")}
+    assert walkish < set(debug_dataset.train["action"].tolist())       # the data has other actions to leave out
+    seen = {}
+    for name in ("locomotion", "interaction"):
+        m = PurposerGPT(gpt_config_for(vq, debug_dataset.frames, getattr(GPTConfig, name)(**small)))
+        orig, seen[name] = m.nll, set()
+        monkeypatch.setattr(m, "nll", lambda i, cond, _o=orig, _s=seen[name], **kw: (_s.update(cond.action.tolist()), _o(i, cond, **kw))[1])
+        train_gpt(m, idx, debug_dataset.train, GPTTrainConfig(steps=6, batch_size=8), device="cpu", progress=False, vq=vq)
+    assert seen["locomotion"] <= walkish and seen["locomotion"]
+    assert seen["interaction"] - walkish
+    sub_idx, sub = train_subset(GPTConfig.locomotion(), idx, debug_dataset.train)
+    keep = torch.isin(debug_dataset.train["action"], torch.tensor(sorted(walkish)))
+    assert torch.equal(sub_idx, idx[keep]) and torch.equal(sub["root"], debug_dataset.train["root"][keep])
+    assert train_subset(GPTConfig.interaction(), idx, debug_dataset.train)[0] is idx
+    assert GPTConfig(train_actions=["walk"]).train_actions == ("walk",)
+    with pytest.raises(ValueError, match="train_actions.*'dance'"):
+        GPTConfig(train_actions=("walk", "dance"))
+    none = {k: v[~keep] for k, v in debug_dataset.train.items()}
+    with pytest.raises(ValueError, match="no training clip has an action in"):
+        train_subset(GPTConfig.locomotion(), idx[~keep], none)

@@ -135,3 +135,26 @@ def test_walking_onto_a_seat_ends_in_a_pivot(scene, grid):
     for f, _, y in steps:                                                  # no foot spins more than 140 degrees a swing
         assert abs(wrap(y - last[f])) <= np.deg2rad(140), (f, y, last[f])
         last[f] = y
+
+
+def test_some_walks_start_facing_away_from_their_way():
+    """A walk may start facing anywhere and turn on the spot towards its route first (the planner's walks start
+    where a body stood up from a chair, facing away from it): over windows that start at the standstill, some
+    leave at more than 90 degrees from the way the body faced; every walk stays plausible."""
+    from data_synth.navigation import OccupancyGrid
+    from data_synth.scene import generate_scene
+
+    angles = []
+    for sid in range(3):
+        scene = generate_scene(sid, seed=1)
+        grid = OccupancyGrid(scene)
+        for k in range(12):
+            walk = generate_clip(scene, grid, "walk", np.random.default_rng([sid, k, 2]), frames=64)
+            facing = rot6d_to_matrix(torch.tensor(walk.rot6d[0, 0]))[:2, 0].numpy()      # the pelvis's forward axis
+            away = walk.root[-1, :2] - walk.root[0, :2]
+            if np.linalg.norm(away) > 0.3:
+                cos = float(away @ facing / (np.linalg.norm(away) * np.linalg.norm(facing)))
+                angles.append(np.degrees(np.arccos(np.clip(cos, -1, 1))))
+            assert walk.foot_contact.any(axis=1).all()                                  # a foot always down
+    assert len(angles) >= 20
+    assert max(angles) > 90 and np.median(angles) < 45, sorted(np.round(angles))
