@@ -55,12 +55,15 @@ class LongTermConfig:
     speed: float = 1.1         # m/s along the path given to the locomotion model (the dataset walks at 1-1.6 m/s)
     ramp: float = 0.5          # s to reach that speed from a standstill, and to stop at the end of a walk
     approach: float = 1.0      # m from the target where the interaction clip takes over (its data start 0.3-2.5 m away)
+    seam_fade: int = 8         # frames over which the decoder's miss of the last observed frame fades out (``meet``)
     points: int = 8192         # points sampled on the room once; every clip sees a crop of them, as in training
     max_clips: int = 40        # a command list that needs more clips than this is stopped with an error
 
     def validate(self):
         if not (isinstance(self.candidates, int) and self.candidates >= 1):
             raise ValueError(f"LongTermConfig.candidates must be an integer >= 1, got {self.candidates!r}")
+        if not (isinstance(self.seam_fade, int) and self.seam_fade >= 0):
+            raise ValueError(f"LongTermConfig.seam_fade must be an integer >= 0, got {self.seam_fade!r}")
         for k in ("temperature", "speed", "ramp", "approach"):
             if not (np.isfinite(getattr(self, k)) and getattr(self, k) > 0):
                 raise ValueError(f"LongTermConfig.{k} must be a positive number, got {getattr(self, k)!r}")
@@ -188,7 +191,7 @@ class Planner:
         idx = sample(model, cond, k=k, observed=observed, seed=int(self.rng.integers(2**31)),
                      temperature=self.cfg.temperature)
         r, q = (x.cpu() for x in self.vq.decode(idx))
-        r = r + (obs_r[-1] - r[:, self.f - 1])[:, None]            # meet the last observed frame
+        r = meet(r, obs_r[-1], self.f - 1, self.cfg.seam_fade)
         if target is not None:
             err = metrics.target_error(motion_joints(r[:, -1:], q[:, -1:]), goal.expand(k, -1, -1))
         else:
@@ -297,6 +300,15 @@ class Planner:
         motion.root, motion.rot6d = torch.cat([motion.root, r]), torch.cat([motion.rot6d, q])
         seg.end = len(motion.root)
         motion.segments.append(seg)
+
+
+def meet(root, last, at: int, fade: int):
+    """Decoded roots ``(k, T, 3)`` moved so that frame ``at`` is ``last`` (the last observed frame), the move
+    fading out linearly over the ``fade`` frames after it. The decoder reproduces the observed frames only
+    roughly (centimetres, more in height), and the root's height is absolute: shifting the whole clip by
+    that miss would carry it to the seat at the end."""
+    w = torch.clamp(1 - (torch.arange(root.shape[1]) - at) / (fade + 1), 0, 1)
+    return root + (last - root[:, at])[:, None] * w[None, :, None]
 
 
 def _at(dense, arc, s):

@@ -211,3 +211,20 @@ def test_lying_poses_are_learned_with_the_head_end_at_plus_y(debug_dataset):
     assert abs(turn - (np.pi if obj.item.bed.head_dir < 0 else 0.0)) < 1e-6
 
 
+
+
+def test_a_clip_meets_the_last_observed_frame_and_keeps_its_own_end():
+    """``meet``: the decoded clip's frame ``at`` lands on the last observed frame exactly, the move fades out
+    linearly over ``fade`` frames, and the frames after keep the decoder's own (absolute) height and place."""
+    from purposer_lite.long_term import meet
+
+    torch.manual_seed(0)
+    r = torch.randn(3, 20, 3)
+    last = torch.tensor([0.1, -0.2, 0.9])
+    out = meet(r, last, at=1, fade=4)
+    assert torch.allclose(out[:, 1], last.expand(3, 3))
+    assert torch.allclose(out[:, :2] - r[:, :2], (last - r[:, 1])[:, None].expand(3, 2, 3))     # the observed frames
+    w = ((out - r) / (last - r[:, 1])[:, None])[..., 2]                                             # (3, 20) share moved
+    assert torch.allclose(w[:, 1:7], torch.tensor([1.0, 0.8, 0.6, 0.4, 0.2, 0.0]).expand(3, 6), atol=1e-5)
+    assert torch.equal(out[:, 6:], r[:, 6:])
+    assert torch.equal(meet(r, last, at=1, fade=0)[:, 2:], r[:, 2:])
