@@ -4,6 +4,7 @@
     python -m purposer_lite.bench vq --data DIR --json  > docs/results/bench_vq.json
     python -m purposer_lite.bench gpt --data DIR --json > docs/results/bench_gpt.json
     python -m purposer_lite.bench long --json           > docs/results/bench_long.json
+    demo.json: python -m purposer_lite demo --out DIR --seed 0, timed from an empty cache and cached (with its metrics.json)
     python -m purposer_lite.experiments table1 --out docs/results --seed 1 --json > docs/results/table1_seed1.json
     python -m purposer_lite.bench mocap --bvh ../shared/mocap/cmu_131_02.bvh --json > docs/results/bench_mocap.json
     build.json: build_seconds of data_synth build per preset ({preset: {build_seconds: [...], bytes, clips}})
@@ -64,6 +65,8 @@ def main(argv=None) -> int:
         for k, q in s["start_to_end_m"].items():
             sd = s["end_offset_std_m"].get(k, [None, None])
             out.append(f"| {k} | {q['p10']:.2f} / {q['p50']:.2f} / {q['p90']:.2f} | {_f(sd[0])} / {_f(sd[1])} |")
+        if s.get("note"):
+            out.append(f"\n{s['note']}")
         out.append("")
     b = _load("build.json")
     if b:
@@ -92,6 +95,8 @@ def main(argv=None) -> int:
                 ("noncollision", "non-collision"), ("apd", "APD (m)")]
         out.append("| figure | value |\n|---|---|")
         out += [f"| {label} | {_f(g.get(k), 4)} |" for k, label in keys]
+        if g.get("note"):
+            out.append(f"\n{g['note']}")
         out.append("")
     speed = [(n, d) for n, d in (("auto-encoder (`bench vq`)", v), ("GPTs (`bench gpt`)", g)) if d and "mfu" in d]
     if speed:
@@ -119,7 +124,7 @@ def main(argv=None) -> int:
         out.append("")
     lo = _load("bench_long.json")
     if lo:
-        out.append("## Long-term chains (`bench long`)\n")
+        out.append(f"## Long-term chains (`bench long`){_when(lo)}\n")
         keys = ["lists", "samples_per_segment_mean", "path_err_cm_mean", "target_err_cm_mean", "target_err_cm_max",
                 "seam_jump_ratio_max", "contact", "noncollision", "generate_seconds_median"]
         out.append("| figure | value |\n|---|---|")
@@ -128,6 +133,14 @@ def main(argv=None) -> int:
         for k, b in lo["by_kind"].items():
             out.append(f"| {k} | {b['mean']} / {b['median']} / {b['max']} | {b['n']} |")
         out.append("")
+    de = _load("demo.json")
+    if de:
+        m = de["metrics"]
+        out.append(f"## The main job (`python -m purposer_lite demo --out DIR --seed 0`){_when(de)}\n")
+        out.append(f"From an empty cache (build the data, train the auto-encoder, both GPTs and the target-pose model, "
+                   f"generate): {de['empty_cache_seconds']:.0f} s; cached: {', '.join(f'{x:.1f}' for x in de['cached_seconds'])} s. "
+                   f"The motion ({de['commands']}): {m['frames']} frames, seam jump ratio {m['seam_jump_ratio']}, "
+                   f"non-collision {m['noncollision']}, contact {m['contact']}. {de.get('machine_note', '')}\n")
     mo = _load("bench_mocap.json")
     if mo:
         when = f" (commit `{mo['commit']}`)" if "commit" in mo else ""
@@ -187,11 +200,17 @@ def main(argv=None) -> int:
                    f"({abs(r1[0] - r1[1]):.4f} for row 1, {abs(full[0] - full[1]):.4f} for row 9).\n")
     if g:
         out.append("## What the models do not do yet\n")
-        out.append(f"The interaction model follows a moved target pose only partly: `target_follow_slope` "
-                   f"{g['target_follow_slope']:.2f} (1 would follow it fully{_by_start(g)}) and its samples end "
-                   f"{g['target_err_cm']:.1f} cm from the target on average, against about 4.5 cm for the auto-encoder's "
-                   f"own reconstructions. The locomotion model follows its goal (`goal_follow_slope` "
-                   f"{g['goal_follow_slope']:.2f}) and its path ({g['path_err_cm']:.1f} cm).\n")
+        para = (f"The interaction model follows a moved target pose (`target_follow_slope` "
+                f"{g['target_follow_slope']:.2f}; 1 would follow it fully{_by_start(g)}), but its samples end "
+                f"{g['target_err_cm']:.1f} cm from the target on average, against about 4.5 cm for the auto-encoder's "
+                f"own reconstructions, and {g['contact_002']:.0%} of them end within 2 cm of their object. The locomotion "
+                f"model follows its goal (`goal_follow_slope` {g['goal_follow_slope']:.2f}) and its path "
+                f"({g['path_err_cm']:.1f} cm).")
+        if lo:
+            para += (f" In the long-term chains of `bench long` the interactions end within 2 cm of their object in "
+                f"{lo['contact']:.0%} of the commands (mean over the lists), the target error being "
+                f"{lo['target_err_cm_mean']:.1f} cm on average and up to {lo['target_err_cm_max']:.0f} cm.")
+        out.append(para + "\n")
     (RES / "benchmarks.md").write_text("\n".join(out) + "\n")
     print(f"wrote {RES / 'benchmarks.md'}")
     return 0
