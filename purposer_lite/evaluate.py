@@ -20,7 +20,7 @@ from .generate import move_target
 from .gpt import PurposerGPT
 from .pose_prior import fd_static
 from .sampling import sample
-from .train_gpt import encode_split
+from .train_gpt import clips_of, encode_split
 
 INTERACTIONS = (ACTIONS.index("sit"), ACTIONS.index("lie"))
 
@@ -129,10 +129,7 @@ def evaluate_gpt(gpt: PurposerGPT, vq: MotionVQ, ds, split: str = "test", first_
     idx = encode_split(vq, data) if idx is None else idx
     clips = torch.arange(len(idx))
     if actions:
-        unknown = [a for a in actions if a not in ACTIONS]
-        if unknown:
-            raise ValueError(f"unknown actions {unknown}; actions are {ACTIONS}")
-        clips = torch.isin(data["action"], torch.tensor([ACTIONS.index(a) for a in actions])).nonzero().flatten()
+        clips = clips_of(data, actions).nonzero().flatten()
         if len(clips) == 0:
             raise ValueError(f"the {split} split has no clip of {actions}")
     if max_clips is not None and max_clips < len(clips):

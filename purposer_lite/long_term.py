@@ -15,9 +15,9 @@ since T / T' = 2):
    have led to the present pose, played backwards.
 
 Every clip is generated in its own canonical frame (its first observed frame at the origin,
-facing +x, the room cropped around it as in training), decoded, mapped back to the room and
-appended without its 2 observed frames, moved to meet the last of them (``meet``). Each clip is the best of ``LongTermConfig.candidates``
-samples by the error it is measured by: mean distance to its path (locomotion) or final-frame
+facing +x, the room cropped around it as in training), decoded, moved to meet the last observed
+frame (``meet``), mapped back to the room and appended without its 2 observed frames. Each clip is the
+best of ``LongTermConfig.candidates`` samples by the error it is measured by: mean distance to its path (locomotion) or final-frame
 distance to its target pose (interaction). Errors are always against what the clip was asked
 for: the path handed to it and the target pose as the target model sampled it; nothing is moved
 after sampling.

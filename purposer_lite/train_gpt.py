@@ -58,13 +58,21 @@ def gpt_config_for(vq: MotionVQ, frames: int, base: GPTConfig) -> GPTConfig:
     return replace(base, groups=vq.cfg.groups, codes=vq.cfg.codes, steps=frames // vq.cfg.downsample)
 
 
+def clips_of(split: dict, actions) -> torch.Tensor:
+    """A split's clips whose action is one of ``actions`` (names), as a boolean mask ``(N,)``."""
+    unknown = [a for a in actions if a not in ACTIONS]
+    if unknown:
+        raise ValueError(f"unknown actions {unknown}; actions are {ACTIONS}")
+    return torch.isin(split["action"], torch.tensor([ACTIONS.index(a) for a in actions]))
+
+
 def train_subset(cfg: GPTConfig, idx: torch.Tensor, split: dict):
     """The clips a GPT of config ``cfg`` trains on: those of ``cfg.train_actions`` (all when it is empty)."""
     if not cfg.train_actions:
         return idx, split
     if len(idx) != len(split["action"]):
         raise ValueError(f"{len(idx)} index sequences for {len(split['action'])} clips")
-    keep = torch.isin(split["action"], torch.tensor([ACTIONS.index(a) for a in cfg.train_actions]))
+    keep = clips_of(split, cfg.train_actions)
     if not bool(keep.any()):
         raise ValueError(f"no training clip has an action in {cfg.train_actions}")
     return idx[keep], {k: v[keep] for k, v in split.items()}
