@@ -12,10 +12,12 @@ Table 1's rows (Sec. 4.2; all rows use the action label, "evaluated all together
 every action): future stream; first pose; scene as feature (F) or prompt token (T);
 target pose (P) or target position (XY); path. Row 9 is ours, not the paper's: row 8 with the
 target pose also given as the auto-encoder's indices (``GPTConfig.target_code``) and odometry
-(``GPTConfig.odometry``), i.e. ``GPTConfig.interaction()``, the configuration the interaction model
-uses; row 10 is row 6 with odometry, ``GPTConfig.locomotion()`` trained on every clip as the other rows
-(the demo's locomotion model trains on walks and idles only, ``GPTConfig.train_actions``). Every row is
-trained the same way (``GPTTrainConfig``, past steps corrupted included).
+(``GPTConfig.odometry``) and its last steps' loss weighted up (``GPTConfig.late_weight``), i.e.
+``GPTConfig.interaction()``, the configuration the interaction model uses, trained on every clip as the
+other rows (the demo's interaction model trains on sit, lie and stand-up clips only); row 10 is row 6 with
+odometry, ``GPTConfig.locomotion()`` trained on every clip too (the demo's locomotion model trains on walks
+and idles only, ``GPTConfig.train_actions``). Every row is trained the same way (``GPTTrainConfig``, past
+steps corrupted included).
 """
 from __future__ import annotations
 
@@ -68,7 +70,7 @@ TABLE1 = (
         (0.48, 3.02, 71.76, 94.15)),
     Row(8, True, True, "T", "P", False, dict(scene="prompt", target="pose", target_via="stream"),
         (0.42, 3.13, 73.28, 94.29)),
-    Row(9, True, True, "T", "P+idx", False, _ours(GPTConfig.interaction()), (float("nan"),) * 4,
+    Row(9, True, True, "T", "P+idx", False, _ours(GPTConfig.interaction(train_actions=())), (float("nan"),) * 4,
         note="ours: row 8 + the target pose as indices + odometry (the interaction model, GPTConfig.interaction)"),
     Row(10, True, True, "T", "XY", True, _ours(GPTConfig.locomotion(train_actions=())), (float("nan"),) * 4,
         note="ours: row 6 + odometry (the locomotion model, GPTConfig.locomotion)"),

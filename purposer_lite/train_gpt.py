@@ -14,7 +14,7 @@ from . import distributed
 from .autoencoder import MotionVQ
 from .checkpoint import CheckpointError, load_checkpoint, load_state, model_digest
 from .conditioning import TargetSteps, conditions_from_split
-from .gpt import GPTConfig, PurposerGPT, fit_odometry, step_displacements
+from .gpt import GPTConfig, PurposerGPT, fit_odometry, step_displacements, step_weights
 from .training import budget, default_device, one_cycle, train_or_load
 
 
@@ -86,7 +86,10 @@ class _Loss(torch.nn.Module):
         self.model = model
 
     def forward(self, idx, cond, inputs, displacement=None):
-        return self.model.nll(idx, cond, inputs=inputs, displacement=displacement)
+        w = None
+        if self.model.cfg.late_weight != 1:           # a weighted mean over steps (GPTConfig.late_weight)
+            w = step_weights(idx.shape[1], self.model.cfg.late_weight).to(idx.device).expand(idx.shape[0], -1)
+        return self.model.nll(idx, cond, inputs=inputs, displacement=displacement, mask=w)
 
 
 def train_gpt(model: PurposerGPT, idx: torch.Tensor, split: dict, cfg: GPTTrainConfig | None = None,

@@ -429,10 +429,10 @@ def test_training_odometry_reads_the_data(debug_dataset, monkeypatch):
         GPTConfig(odometry_train="data")
 
 
-def test_locomotion_model_trains_on_walks_and_idles_only(debug_dataset, monkeypatch):
+def test_each_model_trains_on_the_clips_of_its_actions(debug_dataset, monkeypatch):
     """``GPTConfig.train_actions``: the locomotion model's batches hold walk and idle clips only (trained on every
-    clip, it sat down at the end of half the planner's walks); the interaction model's hold the other actions too;
-    a config naming an unknown action, or a subset with no clip, is refused."""
+    clip, it sat down at the end of half the planner's walks); the interaction model's sit, lie and stand-up clips
+    only; a config naming an unknown action, or a subset with no clip, is refused."""
     from data_synth.actions import ACTIONS
     from purposer_lite.autoencoder import MotionVQ, VQConfig
     from purposer_lite.train_gpt import GPTTrainConfig, encode_split, gpt_config_for, train_gpt, train_subset
@@ -441,7 +441,9 @@ def test_locomotion_model_trains_on_walks_and_idles_only(debug_dataset, monkeypa
     idx = encode_split(vq, debug_dataset.train)
     small = dict(n_layer=1, n_embd=16, n_head=2, point_width=8)
     walkish = {ACTIONS.index("walk"), ACTIONS.index("idle")}
-    assert walkish < set(debug_dataset.train["action"].tolist())       # the data has other actions to leave out
+    objectish = {ACTIONS.index(a) for a in ("sit", "lie", "stand_up")}
+    present = set(debug_dataset.train["action"].tolist())
+    assert walkish < present and objectish < present          # the data has other actions to leave out
     seen = {}
     for name in ("locomotion", "interaction"):
         m = PurposerGPT(gpt_config_for(vq, debug_dataset.frames, getattr(GPTConfig, name)(**small)))
@@ -449,14 +451,39 @@ def test_locomotion_model_trains_on_walks_and_idles_only(debug_dataset, monkeypa
         monkeypatch.setattr(m, "nll", lambda i, cond, _o=orig, _s=seen[name], **kw: (_s.update(cond.action.tolist()), _o(i, cond, **kw))[1])
         train_gpt(m, idx, debug_dataset.train, GPTTrainConfig(steps=6, batch_size=8), device="cpu", progress=False, vq=vq)
     assert seen["locomotion"] <= walkish and seen["locomotion"]
-    assert seen["interaction"] - walkish
+    assert seen["interaction"] <= objectish and seen["interaction"]
     sub_idx, sub = train_subset(GPTConfig.locomotion(), idx, debug_dataset.train)
     keep = torch.isin(debug_dataset.train["action"], torch.tensor(sorted(walkish)))
     assert torch.equal(sub_idx, idx[keep]) and torch.equal(sub["root"], debug_dataset.train["root"][keep])
-    assert train_subset(GPTConfig.interaction(), idx, debug_dataset.train)[0] is idx
+    assert train_subset(GPTConfig.interaction(train_actions=()), idx, debug_dataset.train)[0] is idx
     assert GPTConfig(train_actions=["walk"]).train_actions == ("walk",)
     with pytest.raises(ValueError, match="train_actions.*'dance'"):
         GPTConfig(train_actions=("walk", "dance"))
     none = {k: v[~keep] for k, v in debug_dataset.train.items()}
     with pytest.raises(ValueError, match="no training clip has an action in"):
         train_subset(GPTConfig.locomotion(), idx[~keep], none)
+
+
+def test_late_steps_weigh_more_in_the_training_loss(monkeypatch):
+    """``GPTConfig.late_weight``: the training loss is the per-step NLL weighted by ``step_weights`` (1 at the first
+    step, ``late_weight`` at the last, quadratic between); the evaluation NLL stays unweighted; bad weights are refused."""
+    from purposer_lite.gpt import step_weights
+    from purposer_lite.train_gpt import _Loss
+
+    w = step_weights(5, 9.0)
+    assert torch.allclose(w, torch.tensor([1.0, 1.5, 3.0, 5.5, 9.0]))
+    assert torch.equal(step_weights(4, 1.0), torch.ones(4))
+    cfg = GPTConfig(groups=2, codes=8, steps=4, n_layer=1, n_embd=16, n_head=2, late_weight=9.0)
+    m = PurposerGPT(cfg).eval()
+    idx = torch.randint(8, (3, 4, 2), generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        ce = torch.nn.functional.cross_entropy(m(idx).flatten(0, 2), idx.flatten(), reduction="none").view(3, 4, 2)
+    ww = step_weights(4, 9.0)
+    want = float((ce.mean(-1) * ww).sum() / (ww.sum() * 3))
+    assert abs(float(_Loss(m)(idx, None, idx)) - want) < 1e-5
+    assert abs(float(m.nll(idx)) - float(ce.mean())) < 1e-5            # evaluation: every step alike
+    assert abs(want - float(ce.mean())) > 1e-4                          # ... which is another number
+    assert GPTConfig.interaction().late_weight > 1 and GPTConfig.locomotion().late_weight == 1
+    for bad in (0.5, float("nan"), float("inf"), True, "3"):
+        with pytest.raises(ValueError, match="late_weight"):
+            GPTConfig(late_weight=bad)
