@@ -12,12 +12,14 @@ Table 1's rows (Sec. 4.2; all rows use the action label, "evaluated all together
 every action): future stream; first pose; scene as feature (F) or prompt token (T);
 target pose (P) or target position (XY); path. Row 9 is ours, not the paper's: row 8 with the
 target pose also given as the auto-encoder's indices (``GPTConfig.target_code``) and odometry
-(``GPTConfig.odometry``) and its last steps' loss weighted up (``GPTConfig.late_weight``), i.e.
-``GPTConfig.interaction()``, the configuration the interaction model uses, trained on every clip as the
-other rows (the demo's interaction model trains on sit, lie and stand-up clips only); row 10 is row 6 with
-odometry, ``GPTConfig.locomotion()`` trained on every clip too (the demo's locomotion model trains on walks
-and idles only, ``GPTConfig.train_actions``). Every row is trained the same way (``GPTTrainConfig``, past
-steps corrupted included).
+(``GPTConfig.odometry``), i.e. the conditioning of ``GPTConfig.interaction()``; row 10 is row 6 with
+odometry, the conditioning of ``GPTConfig.locomotion()``. Every row is trained the same way: on every clip,
+with every step's loss weighted alike (``GPTTrainConfig``, past steps corrupted included). The demo's two
+models differ from rows 9 and 10 in their training only: each trains on the clips of its own actions
+(``GPTConfig.train_actions``), and the interaction model weights its last steps' loss up
+(``GPTConfig.late_weight``); ``bench gpt`` measures those. (Row 9 with the late weights, at 18860a3's data:
+target error 9.7 -> 7.9 cm and follow slope 0.91 -> 0.93, but contact 0.90 -> 0.87 and FD_static to the
+reconstructions 0.036 -> 0.075 over every test clip; seed 1 alike.)
 """
 from __future__ import annotations
 
@@ -70,8 +72,8 @@ TABLE1 = (
         (0.48, 3.02, 71.76, 94.15)),
     Row(8, True, True, "T", "P", False, dict(scene="prompt", target="pose", target_via="stream"),
         (0.42, 3.13, 73.28, 94.29)),
-    Row(9, True, True, "T", "P+idx", False, _ours(GPTConfig.interaction(train_actions=())), (float("nan"),) * 4,
-        note="ours: row 8 + the target pose as indices + odometry (the interaction model, GPTConfig.interaction)"),
+    Row(9, True, True, "T", "P+idx", False, _ours(GPTConfig.interaction(train_actions=(), late_weight=1.0)), (float("nan"),) * 4,
+        note="ours: row 8 + the target pose as indices + odometry (the interaction model's conditioning, GPTConfig.interaction)"),
     Row(10, True, True, "T", "XY", True, _ours(GPTConfig.locomotion(train_actions=())), (float("nan"),) * 4,
         note="ours: row 6 + odometry (the locomotion model, GPTConfig.locomotion)"),
 )

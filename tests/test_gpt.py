@@ -487,3 +487,17 @@ def test_late_steps_weigh_more_in_the_training_loss(monkeypatch):
     for bad in (0.5, float("nan"), float("inf"), True, "3"):
         with pytest.raises(ValueError, match="late_weight"):
             GPTConfig(late_weight=bad)
+
+
+def test_table1_rows_9_and_10_are_our_models_conditioning_trained_like_every_row():
+    """Table 1 is an ablation of conditioning: rows 9 and 10 condition exactly as the interaction and locomotion
+    models do, and train like the other rows (every clip, every step's loss alike), not with the models' own recipe."""
+    from dataclasses import replace
+
+    from purposer_lite.experiments import TABLE1
+
+    rows = {r.row: r.gpt_config() for r in TABLE1}
+    for row, ours in ((rows[9], GPTConfig.interaction()), (rows[10], GPTConfig.locomotion())):
+        assert row.train_actions == () and row.late_weight == 1.0
+        assert row == replace(ours, train_actions=(), late_weight=1.0)
+    assert GPTConfig.interaction().train_actions and GPTConfig.locomotion().train_actions
