@@ -126,7 +126,8 @@ def main(argv=None) -> int:
     if lo:
         out.append(f"## Long-term chains (`bench long`){_when(lo)}\n")
         keys = ["lists", "samples_per_segment_mean", "path_err_cm_mean", "target_err_cm_mean", "target_err_cm_max",
-                "seam_jump_ratio_max", "contact", "noncollision", "generate_seconds_median"]
+                "seam_jump_ratio_max", "frame_jump_ratio_max", "jump_frames_over_3x", "frames", "contact", "noncollision",
+                "generate_seconds_median"]
         out.append("| figure | value |\n|---|---|")
         out += [f"| {k} | {_f(lo.get(k), 4)} |" for k in keys]
         out.append("\n| kind | mean / median / max (cm) | n |\n|---|---|---|")

@@ -227,6 +227,8 @@ def bench_long(args) -> dict:
         samples += sum(s["samples"] for s in rep["segments"])
         n_segments += len(rep["segments"])
         runs.append(dict(commands=commands, seed=seed, scene_id=scene.id, seam_jump_ratio=rep["seam_jump_ratio"],
+                         frame_jump_ratio_max=rep["frame_jump_ratio_max"], jump_frames_over_3x=rep["jump_frames_over_3x"],
+                         frames=rep["frames"],
                          contact=rep["contact"], noncollision=rep["noncollision"], segments=len(rep["segments"])))
     if not runs:
         raise ValueError("no test room can carry out any of the command lists")
@@ -242,6 +244,8 @@ def bench_long(args) -> dict:
                 path_err_cm_mean=summary.get("path_walk", {}).get("mean"), path_err_cm_max=summary.get("path_walk", {}).get("max"),
                 target_err_cm_mean=round(statistics.mean(all_t), 2), target_err_cm_max=round(max(all_t), 2),
                 seam_jump_ratio_max=max(r["seam_jump_ratio"] for r in runs),
+                frame_jump_ratio_max=max(r["frame_jump_ratio_max"] for r in runs),
+                jump_frames_over_3x=sum(r["jump_frames_over_3x"] for r in runs), frames=sum(r["frames"] for r in runs),
                 contact=round(statistics.mean(contacts), 3) if contacts else None,
                 noncollision=round(statistics.mean(r["noncollision"] for r in runs), 4),
                 generate_seconds_median=round(statistics.median(seconds), 2),

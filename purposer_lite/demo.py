@@ -72,6 +72,8 @@ def start_motion(scene, seed: int):
 
 def motion_report(ds, scene, motion) -> dict:
     """Metrics of a long-term motion: seam jumps against the dataset's 99th-percentile frame jump,
+    the same ratio over every frame (``frame_jump_ratio_max``; the dataset's own clips stay under 3, so
+    ``jump_frames_over_3x`` counts frames where a joint jumps as the data never does, seams or not),
     non-collision, contact of the sit / lie segments, and per-segment path and target errors."""
     joints = motion_joints(motion.root[None], motion.rot6d[None])[0]
     jumps = (joints[1:] - joints[:-1]).norm(dim=-1).max(-1).values                 # (T-1,) largest joint jump
@@ -96,6 +98,8 @@ def motion_report(ds, scene, motion) -> dict:
                 seam_jumps_cm=[round(100 * v, 3) for v in seam],
                 dataset_p99_jump_cm=round(100 * p99, 3),
                 seam_jump_ratio=round(max(seam) / p99, 3) if seam else 0.0,
+                frame_jump_ratio_max=round(float(jumps.max()) / p99, 3) if len(jumps) else 0.0,
+                jump_frames_over_3x=int((jumps > 3 * p99).sum()),
                 noncollision=round(float(metrics.noncollision(scene, pts).mean()), 4),
                 contact=round(sum(s["contact_002"] for s in inter) / len(inter), 3) if inter else None,
                 samples_per_segment_mean=round(sum(s["samples"] for s in segs) / max(len(segs), 1), 2),

@@ -228,3 +228,33 @@ def test_a_clip_meets_the_last_observed_frame_and_keeps_its_own_end():
     assert torch.allclose(w[:, 1:7], torch.tensor([1.0, 0.8, 0.6, 0.4, 0.2, 0.0]).expand(3, 6), atol=1e-5)
     assert torch.equal(out[:, 6:], r[:, 6:])
     assert torch.equal(meet(r, last, at=1, fade=0)[:, 2:], r[:, 2:])
+
+
+def test_motion_report_sees_a_jump_inside_a_clip(debug_dataset):
+    """``frame_jump_ratio_max`` and ``jump_frames_over_3x`` look at every frame: a ground-truth walk has no frame
+    over 3x the dataset's 99th-percentile jump; the same walk with its body moved by 5 times that jump from frame 40 on has
+    exactly one, of the size of the move, while the seam ratio, which looks at seams only, does not change."""
+    from data_synth.actions import ACTIONS
+    from data_synth.frames import motion_to_clip
+    import purposer_lite.long_term as lt
+    from purposer_lite.demo import frame_jump_p99, motion_report
+
+    te = debug_dataset.test
+    i = int((te["action"] == ACTIONS.index("walk")).nonzero()[0])
+    scene = debug_dataset.scene(int(te["scene_id"][i]))
+    root, rot6d = motion_to_clip(te["root"][i], te["rot6d"][i], te["frame"][i].tolist(), inverse=True)
+    T = len(root)
+
+    def report(r):
+        m = lt.LongMotion(r, rot6d, [lt.Segment("walk:x", "locomotion", "walk", 0, T)], [0])
+        return motion_report(debug_dataset, scene, m)
+
+    base = report(root)
+    assert base["jump_frames_over_3x"] == 0 and base["frame_jump_ratio_max"] < 3
+    p99 = frame_jump_p99(debug_dataset)
+    moved = root.clone()
+    moved[40:, 0] += 5 * p99
+    rep = report(moved)
+    assert rep["jump_frames_over_3x"] == 1
+    assert abs(rep["frame_jump_ratio_max"] - 5) < base["frame_jump_ratio_max"] + 0.01
+    assert rep["seam_jump_ratio"] == base["seam_jump_ratio"]
