@@ -133,6 +133,8 @@ def main(argv=None) -> int:
         out.append("\n| kind | mean / median / max (cm) | n |\n|---|---|---|")
         for k, b in lo["by_kind"].items():
             out.append(f"| {k} | {b['mean']} / {b['median']} / {b['max']} | {b['n']} |")
+        if lo.get("note"):
+            out.append(f"\n{lo['note']}")
         out.append("")
     de = _load("demo.json")
     if de:
