@@ -2,7 +2,7 @@
 
     python -m data_synth stats DIR --json              > docs/results/data_stats.json
     python -m purposer_lite.bench vq --data DIR --json  > docs/results/bench_vq.json
-    python -m purposer_lite.bench gpt --data DIR --json > docs/results/bench_gpt.json
+    python -m purposer_lite.bench gpt --data DIR --json > docs/results/bench_gpt.json (and --seed 1 > bench_gpt_seed1.json)
     python -m purposer_lite.bench long --json           > docs/results/bench_long.json
     demo.json: python -m purposer_lite demo --out DIR --seed 0, timed from an empty cache and cached (with its metrics.json)
     python -m purposer_lite.experiments table1 --out docs/results --seed 1 --json > docs/results/table1_seed1.json
