@@ -489,8 +489,9 @@ def step_weights(steps: int, late_weight: float) -> torch.Tensor:
     1 at the first step and ``late_weight`` at the last (``GPTConfig.late_weight``).
 
     Weighted evenly, a clip's likelihood is mostly that of the way there: a body that walks well and ends
-    3 cm above its seat loses little of it. The ramp is quadratic so that the walk keeps most of its weight
-    and only the arrival (the last quarter of the steps) is weighted many times over."""
+    3 cm above its seat loses little of it. The ramp is quadratic, slow at first and steep at the end: with 25,
+    the weight is about 7 at mid-clip and 15 at three quarters, and the first half of the steps keeps a sixth
+    of the total."""
     if steps < 1:
         raise ValueError(f"steps must be >= 1, got {steps}")
     t = torch.arange(steps, dtype=torch.float32) / max(steps - 1, 1)
