@@ -85,7 +85,7 @@ def main(argv=None) -> int:
         out.append(f"## The auto-encoder (`bench vq`){_when(v)}\n")
         out.append(f"{v['steps']} steps in {v['train_seconds']:.0f} s; test MPJPE {v['test_mpjpe_cm']:.2f} cm, root error "
                    f"{v['test_root_err_cm']:.2f} cm; codes used per book {min(v['codes_used_frac']):.3f}-{max(v['codes_used_frac']):.3f}.\n")
-    g = _load("bench_gpt.json")
+    g, g1 = _load("bench_gpt.json"), _load("bench_gpt_seed1.json")
     if g:
         out.append(f"## The two GPT configurations (`bench gpt`){_when(g)}\n")
         keys = [("train_seconds", "train s (both)"), ("test_nll", "test NLL"), ("path_err_cm", "path err cm (locomotion)"),
@@ -206,13 +206,18 @@ def main(argv=None) -> int:
         para = (f"The interaction model follows a moved target pose (`target_follow_slope` "
                 f"{g['target_follow_slope']:.2f}; 1 would follow it fully{_by_start(g)}), but its samples end "
                 f"{g['target_err_cm']:.1f} cm from the target on average, against about 4.5 cm for the auto-encoder's "
-                f"own reconstructions, and {g['contact_002']:.0%} of them end within 2 cm of their object. The locomotion "
+                f"own reconstructions, and {g['contact_002']:.0%} of them end within 2 cm of their object"
+                + (f" ({g1['contact_002']:.0%} with seed 1)" if g1 else "") + ". The locomotion "
                 f"model follows its goal (`goal_follow_slope` {g['goal_follow_slope']:.2f}) and its path "
                 f"({g['path_err_cm']:.1f} cm).")
         if lo:
             para += (f" In the long-term chains of `bench long` the interactions end within 2 cm of their object in "
                 f"{lo['contact']:.0%} of the commands (mean over the lists), the target error being "
                 f"{lo['target_err_cm_mean']:.1f} cm on average and up to {lo['target_err_cm_max']:.0f} cm.")
+            if "jump_frames_over_3x" in lo:
+                para += (f" Inside the clips, {lo['jump_frames_over_3x']} of {lo['frames']} frames jump by more than 3x the "
+                         f"dataset's 99th-percentile frame jump (the largest {lo['frame_jump_ratio_max']:.1f}x; the data's own "
+                         f"clips stay under 3x): on some mixes of sampled codes the decoder flips the pelvis for a frame or two.")
         out.append(para + "\n")
     (RES / "benchmarks.md").write_text("\n".join(out) + "\n")
     print(f"wrote {RES / 'benchmarks.md'}")

@@ -72,8 +72,10 @@ TABLE1 = (
         (0.48, 3.02, 71.76, 94.15)),
     Row(8, True, True, "T", "P", False, dict(scene="prompt", target="pose", target_via="stream"),
         (0.42, 3.13, 73.28, 94.29)),
-    Row(9, True, True, "T", "P+idx", False, _ours(GPTConfig.interaction(train_actions=(), late_weight=1.0)), (float("nan"),) * 4,
-        note="ours: row 8 + the target pose as indices + odometry (the interaction model's conditioning, GPTConfig.interaction)"),
+    Row(9, True, True, "T", "P+idx", False, _ours(GPTConfig.interaction(train_actions=(), late_weight=1.0)),
+        (float("nan"),) * 4,
+        note="ours: row 8 + the target pose as indices + odometry (the interaction model's conditioning, "
+             "GPTConfig.interaction)"),
     Row(10, True, True, "T", "XY", True, _ours(GPTConfig.locomotion(train_actions=())), (float("nan"),) * 4,
         note="ours: row 6 + odometry (the locomotion model, GPTConfig.locomotion)"),
 )

@@ -16,11 +16,11 @@ since T / T' = 2):
 
 Every clip is generated in its own canonical frame (its first observed frame at the origin,
 facing +x, the room cropped around it as in training), decoded, moved to meet the last observed
-frame (``meet``), mapped back to the room and appended without its 2 observed frames. Each clip is the
-best of ``LongTermConfig.candidates`` samples by the error it is measured by: mean distance to its path (locomotion) or final-frame
-distance to its target pose (interaction). Errors are always against what the clip was asked
-for: the path handed to it and the target pose as the target model sampled it; nothing is moved
-after sampling.
+frame (``meet``), mapped back to the room and appended without its 2 observed frames. Each clip is
+the best of ``LongTermConfig.candidates`` samples by the error it is measured by: mean distance to
+its path (locomotion) or final-frame distance to its target pose (interaction). Errors are always
+against what the clip was asked for: the path handed to it and the target pose as the target model
+sampled it; nothing is moved after sampling.
 """
 from __future__ import annotations
 
