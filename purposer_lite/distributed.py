@@ -129,8 +129,17 @@ def setup(device=None) -> tuple[World, torch.device]:
     return _WORLD, device
 
 
-def teardown():
+def teardown(clean: bool = True):
+    """Leave the process group. After a run that ended well (``clean``), first drop what still holds the group
+    (a DDP wrapper waiting for the garbage collector) and wait at a barrier, so that no rank closes its
+    connections while another is still finishing the last collective: gloo can abort a process at exit
+    ("terminate called without an active exception") when its group outlives ``destroy_process_group`` or a
+    peer's sockets close under it. After an error the barrier is skipped, since the other ranks may never come."""
     global _WORLD
     if dist.is_initialized():
+        if clean:
+            import gc
+            gc.collect()
+            dist.barrier()
         dist.destroy_process_group()
     _WORLD = World()

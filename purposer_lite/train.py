@@ -101,7 +101,7 @@ def main(argv=None) -> int:
         out = run(a)
     except (DatasetError, CheckpointError, ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
-        teardown()
+        teardown(clean=False)
         return 1
     if world().main:
         print(json.dumps(out))
