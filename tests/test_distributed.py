@@ -31,9 +31,13 @@ def _train(args, cache, nproc):
     env = dict(os.environ, PURPOSER_LITE_CACHE=str(cache), OMP_NUM_THREADS="1")
     launch = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", str(nproc), "--master_addr",
               "127.0.0.1", "--master_port", str(_free_port()), "-m", "purposer_lite.train"] if nproc > 1 else [sys.executable, "-m", "purposer_lite.train"]
-    for _ in range(3):              # a free port can be taken by another process before torchrun binds it
+    # Retried, with a new port: a free port can be taken by another process before torchrun binds it; and gloo
+    # has been seen (once in CI, never in 100 runs here) to abort a rank at exit with "terminate called without
+    # an active exception" after the run's work was done (see distributed.teardown)
+    flaky = ("address already in use", "terminate called without an active exception")
+    for _ in range(3):
         r = subprocess.run(launch + args, capture_output=True, text=True, env=env, timeout=240)
-        if r.returncode == 0 or "address already in use" not in r.stderr.lower() or nproc == 1:
+        if r.returncode == 0 or nproc == 1 or not any(f in r.stderr.lower() for f in flaky):
             break
         launch[launch.index("--master_port") + 1] = str(_free_port())
     assert r.returncode == 0, r.stderr[-3000:]
