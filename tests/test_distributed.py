@@ -2,6 +2,7 @@
 global batches (purposer_lite.distributed)."""
 import json
 import os
+import shutil
 import socket
 import subprocess
 import sys
@@ -39,6 +40,7 @@ def _train(args, cache, nproc):
         r = subprocess.run(launch + args, capture_output=True, text=True, env=env, timeout=240)
         if r.returncode == 0 or nproc == 1 or not any(f in r.stderr.lower() for f in flaky):
             break
+        shutil.rmtree(cache, ignore_errors=True)     # a run that got as far as its checkpoint must not be read back
         launch[launch.index("--master_port") + 1] = str(_free_port())
     assert r.returncode == 0, r.stderr[-3000:]
     return json.loads(r.stdout.strip().splitlines()[-1])
