@@ -153,6 +153,7 @@ def main(argv=None) -> int:
         ft = mo["finetune"]
         rows = [("retarget_err_cm", "our joints against the source's, scaled to our legs (cm)"),
                 ("bone_dir_err_deg", "bone directions, ours against the source's (deg)"),
+                ("proportions_err_cm", "our segments laid exactly along the source's: the proportions' share (cm)"),
                 ("foot_skate", "foot skating of the imported motion (m/s)"),
                 ("mpjpe_cm", "tiny auto-encoder (synthetic training), every window (cm)"),
                 ("mpjpe_cm_test_windows", "the same, the test windows (cm)"),
@@ -161,13 +162,21 @@ def main(argv=None) -> int:
         out.append("| figure | value |\n|---|---|")
         out += [f"| `{k}`: {label} | {_f(mo.get(k), 4)} |" for k, label in rows]
         worst = sorted(mo["retarget_per_joint_cm"].items(), key=lambda kv: -kv[1])[:4]
+        prop = (f" Laid exactly along the source's segments, ours would still be {mo['proportions_err_cm']:.1f} cm from "
+                f"its joints on average: that much no choice of rotations removes; the rest is our rigid pelvis, which "
+                f"cannot point its three bones along three source bones that meet at other angles"
+                if "proportions_err_cm" in mo else "")
+        ftj = mo.get("mpjpe_cm_finetuned_per_joint")
+        ftw = (f" (worst: {', '.join(f'{k} {v:.1f} cm' for k, v in sorted(ftj.items(), key=lambda kv: -kv[1])[:3])})"
+               if ftj else "")
         out.append(f"\nThe retargeting error comes from the two skeletons' proportions, not from the solved rotations "
                    f"(bones keep the source's direction to {mo['bone_dir_err_deg']:.1f} degrees on average): the source's "
                    f"torso is short for its legs next to ours, so the upper body carries it "
-                   f"({', '.join(f'{k} {v:.1f} cm' for k, v in worst)}). The auto-encoder trained on synthetic motion "
+                   f"({', '.join(f'{k} {v:.1f} cm' for k, v in worst)}).{prop}. The auto-encoder trained on synthetic motion "
                    f"does not reconstruct this take; {ft['steps']} steps on its first 75 % bring the held-out last 25 % to "
-                   f"{mo['mpjpe_cm_finetuned']:.1f} cm, while the train windows reach {mo['mpjpe_cm_finetuned_train_windows']:.1f} cm: "
-                   f"{mo['windows']['train']} windows of one take are little data.\n")
+                   f"{mo['mpjpe_cm_finetuned']:.1f} cm{ftw}, while the train windows reach "
+                   f"{mo['mpjpe_cm_finetuned_train_windows']:.1f} cm: {mo['windows']['train']} windows of one take are little "
+                   f"data.\n")
         if mo.get("note"):
             out.append(f"Measured with {mo['note']}.\n")
     ts, tf = _load("test_suite.json"), _load("test_suite_full_budget.json")

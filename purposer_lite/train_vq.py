@@ -98,23 +98,29 @@ def train_vq(model: MotionVQ, split: dict, cfg: VQTrainConfig | None = None, dev
 
 @torch.no_grad()
 def evaluate_vq(model: MotionVQ, split: dict, batch_size: int = 256) -> dict:
-    """Reconstruction errors (cm) and codebook statistics on a split."""
+    """Reconstruction errors (cm: ``mpjpe_cm``, ``root_err_cm``, ``per_joint_cm`` by joint name) and codebook
+    statistics on a split."""
+    from data_synth.skeleton import JOINT_NAMES
+
     model.eval()
     dev = next(model.parameters()).device
-    err_j, err_r, n, all_idx = 0.0, 0.0, 0, []
+    err_j, err_r, n, all_idx, per_joint = 0.0, 0.0, 0, [], 0.0
     for s in range(0, len(split["root"]), batch_size):
         root, rot6d, joints = (split[k][s:s + batch_size].to(dev) for k in ("root", "rot6d", "joints"))
         x = model.features(root, rot6d)
         x_hat, idx, _ = model(x)
         root_hat, rot_hat = features_to_motion(model.normalizer.inverse(x_hat))
         j_hat = motion_joints(root_hat, rot_hat)
-        err_j += float((j_hat - joints).norm(dim=-1).mean(dim=(1, 2)).sum())
+        d = (j_hat - joints).norm(dim=-1)                        # (B, T, J)
+        err_j += float(d.mean(dim=(1, 2)).sum())
+        per_joint = per_joint + d.mean(dim=1).sum(0).cpu()
         err_r += float((root_hat - root).norm(dim=-1).mean(dim=1).sum())
         n += len(root)
         all_idx.append(idx.cpu())
     idx = torch.cat(all_idx)
     K = model.cfg.codes
     return dict(mpjpe_cm=100 * err_j / n, root_err_cm=100 * err_r / n,
+                per_joint_cm={k: 100 * float(v) / n for k, v in zip(JOINT_NAMES, per_joint)},
                 perplexity_per_book=ProductQuantizer.perplexity(idx, K).tolist(),
                 codes_used_frac=ProductQuantizer.usage_fraction(idx, K).tolist())
 

@@ -100,6 +100,10 @@ def test_one_batch_overfit(debug_dataset):
     assert losses[-1] < 0.2 * losses[0]
     ev = evaluate_vq(m, d)
     assert ev["mpjpe_cm"] < 4.0
+    # the per-joint errors are the same distances joint by joint: they average to the MPJPE
+    pj = ev["per_joint_cm"]
+    assert len(pj) == 22 and sum(pj.values()) / 22 == pytest.approx(ev["mpjpe_cm"], rel=1e-5)
+    assert evaluate_vq(m, d, batch_size=3)["per_joint_cm"] == pytest.approx(pj, rel=1e-5)
 
 
 @pytest.mark.parametrize("make,msg", [

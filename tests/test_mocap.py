@@ -106,6 +106,22 @@ def test_export_import_round_trip_every_joint_within_1e4_m(tmp_path, clip):
     assert retarget_error(back)["retarget_err_cm"] < 1e-2
 
 
+def test_proportions_err_is_what_a_longer_bone_costs(tmp_path, clip):
+    """A file with our skeleton but a forearm 10 cm longer: retargeting keeps the forearm's direction with our
+    length, so the source's wrist is 10 cm further on in every frame (1 of the 22 joints, all matched: 10 / 22 cm on the
+    mean), and that is all the error there is."""
+    root, rot6d, _ = clip
+    b = to_bvh(root, rot6d)
+    w = JOINT_INDEX["left_wrist"]
+    b.offsets[w] = b.offsets[w] * (1 + 0.10 / np.linalg.norm(b.offsets[w]))
+    back = import_bvh(write_bvh(tmp_path / "long_arm.bvh", b), floor="keep")
+    err = retarget_error(back)
+    assert err["proportions_err_cm"] == pytest.approx(10 / 22, abs=1e-3)
+    assert err["retarget_err_cm"] == pytest.approx(err["proportions_err_cm"], abs=1e-3)
+    assert err["per_joint_cm"]["left_wrist"] == pytest.approx(10.0, abs=0.01)
+    assert retarget_error(import_bvh(export_bvh(tmp_path / "same.bvh", root, rot6d)))["proportions_err_cm"] < 1e-3
+
+
 def test_export_is_blender_style_bvh(tmp_path, clip):
     root, rot6d, _ = clip
     text = export_bvh(tmp_path / "x.bvh", root, rot6d).read_text()

@@ -355,8 +355,10 @@ def import_bvh(path: str | os.PathLike, joint_map=None, up: str = "auto", floor:
 
 def retarget_error(motion: ImportedMotion) -> dict:
     """How far our joints are from the scaled source's: ``retarget_err_cm`` (mean over frames and matched
-    joints; it comes from the two skeletons' proportions, since bone lengths change), ``per_joint_cm``, and
-    ``bone_dir_err_deg``: the mean angle between our bones and the source's (what retargeting keeps)."""
+    joints; it comes from the two skeletons' proportions, since bone lengths change), ``per_joint_cm``,
+    ``bone_dir_err_deg``: the mean angle between our bones and the source's (what retargeting keeps), and
+    ``proportions_err_cm``: what the proportions alone cost, our segments laid exactly along the source's
+    (:func:`_proportions_only`): the part of ``retarget_err_cm`` that no choice of rotations removes."""
     ok = ~torch.isnan(motion.source[0, :, 0])
     d = (motion.joints - motion.source).norm(dim=-1)[:, ok]          # (T, matched)
     names = [n for n, k in zip(JOINT_NAMES, ok.tolist()) if k]
@@ -366,7 +368,29 @@ def retarget_error(motion: ImportedMotion) -> dict:
     theirs = torch.stack([motion.source[:, c] - motion.source[:, p] for p, c in bones], 1)
     cos = torch.nn.functional.cosine_similarity(ours.double(), theirs.double(), dim=-1).clamp(-1, 1)
     return dict(retarget_err_cm=100 * float(d.mean()), bone_dir_err_deg=float(torch.rad2deg(torch.acos(cos)).mean()),
+                proportions_err_cm=100 * float(_proportions_only(motion.source.double(), ok).mean()),
                 per_joint_cm={n: round(100 * float(v), 2) for n, v in zip(names, d.mean(0))})
+
+
+def _proportions_only(source: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
+    """``(T, matched)`` distances from the source's joints of a chain with our segment lengths whose every
+    segment points exactly along the source's, from the source's pelvis: the error that the proportions
+    alone make when bone directions are kept. A segment runs from a matched joint to its nearest matched
+    ancestor (spine3 -> shoulder where the file has no collar), its length our rest pose's. Not a bound a
+    rigid body reaches: our pelvis cannot point its three bones along three source bones that meet at
+    other angles (on the CMU take that costs 15-17 degrees each, and about 1.6 cm of the mean)."""
+    ours = rest_joints().double()
+    pos = torch.full_like(source, float("nan"))
+    pos[:, 0] = source[:, 0]
+    for c in range(1, NUM_JOINTS):            # parents come before children
+        if not ok[c]:
+            continue
+        a = PARENTS[c]
+        while not ok[a]:
+            a = PARENTS[a]
+        u = torch.nn.functional.normalize(source[:, c] - source[:, a], dim=-1)
+        pos[:, c] = pos[:, a] + (ours[c] - ours[a]).norm() * u
+    return (pos - source).norm(dim=-1)[:, ok]
 
 
 # ---------------------------------------------------------------------------------------------
