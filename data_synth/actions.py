@@ -6,7 +6,8 @@ clip is a window of it, the way HUMANISE clips are short motions around one
 interaction:
 
 - sit and lie clips end in the interaction (held a few frames, sometimes up to 0.6 s); the performance
-  starts 0.3 to 2.5 m from the seat or bed, anywhere around it and facing anywhere,
+  starts 0.3 to 2.5 m from where the pelvis ends on the seat or bed (a fifth of them within 0.6 m: the
+  body standing by the seat, turned any way), anywhere around it and facing anywhere,
   so the window may start standing, mid-stride or mid-turn, but always upright: never
   already lowering onto the seat, where nothing would be left for the target pose to decide;
 - walk clips are windows of a longer walk from a standstill to a standstill: its start, its
@@ -37,6 +38,7 @@ from .scene import Scene
 ACTIONS: tuple[str, ...] = ("walk", "sit", "stand_up", "lie", "idle")
 OBJECT_ACTIONS = ("sit", "stand_up", "lie")
 CONTACT_THRESHOLD = 0.02   # body-to-object distance counted as contact (m), as in HUMANISE
+NEAR_START = 0.2           # share of sit / lie performances that start standing by the seat (0.35-0.6 m from it)
 
 
 class ActionError(ValueError):
@@ -197,25 +199,29 @@ def _seat_spot(obj, rng):
     return rng.uniform(-room, room)
 
 
-def _start_near(grid, centre, fwd, rng, near=(0.3, 2.5)):
+def _start_near(grid, centre, fwd, rng, near=(0.3, 2.5), stand=None):
     """A free start point ``near[0]`` to ``near[1]`` m from ``centre`` (the distance drawn uniformly,
     then as many bearings tried as it takes, the distance shrinking only if none is free), anywhere
-    around it; closer than 0.9 m only in front (``fwd``), where the approach zone is."""
+    around it; closer than 0.9 m only in front (``fwd``), where the approach zone is. Within 0.3 m of
+    ``stand`` (where the body will stand before it sits) counts as free: the body stands there anyway."""
     d = rng.uniform(*near)
     for _ in range(6):
         for _ in range(16):
             a = rng.uniform(-np.pi, np.pi) if d >= 0.9 else np.arctan2(fwd[1], fwd[0]) + rng.uniform(-1.2, 1.2)
             s = centre + d * np.array([np.cos(a), np.sin(a)])
             if grid.is_free(s) or (d < 0.9 and bool(grid.scene.contains_xy(s, 0.3))
-                                   and float(grid.dist[grid.cell(s)]) > 0.2):
+                                   and (float(grid.dist[grid.cell(s)]) > 0.2
+                                        or (stand is not None and np.linalg.norm(s - stand) < 0.3))):
                 return s, d
         d = max(near[0], 0.8 * d)
     return None, None
 
 
-def _approach(grid, feet_goal: Feet, obj, style, rng):
-    """Walk from a start 0.3 to 2.5 m away (any direction, facing anywhere) onto the given final
-    feet spots and heading, ending in a pivot onto them (``locomotion.turn_steps``).
+def _approach(grid, feet_goal: Feet, obj, style, rng, spot=None):
+    """Walk from a start 0.3 to 2.5 m away from ``spot`` (where the pelvis ends on the seat or bed;
+    default: the final feet) in any direction, facing anywhere, onto the given final feet spots and
+    heading, ending in a pivot onto them (``locomotion.turn_steps``). Measured from the seat, a near
+    start is the body already standing in front of it, turned any way: it only turns and sits.
 
     Far starts go by A* to a free point in front of the item, then straight on; near ones (in
     the approach zone in front of it, kept free of other items) go straight."""
@@ -223,8 +229,11 @@ def _approach(grid, feet_goal: Feet, obj, style, rng):
     side = np.array([-fwd[1], fwd[0]])
     c = feet_goal.center() + 0.12 * fwd
     route = None
+    # a fifth of the approaches to a seat start within 0.6 m of it, standing by it (0.39 m from the seat is on the feet spot)
+    near = (0.35, 0.6) if spot is not None and rng.random() < NEAR_START else (0.3, 2.5)
     for _ in range(12):
-        s, d = _start_near(grid, feet_goal.center(), fwd, rng)
+        s, d = _start_near(grid, feet_goal.center() if spot is None else spot, fwd, rng, near=near,
+                           stand=None if spot is None else feet_goal.center())
         if s is None:
             break
         if d < 0.9:
@@ -296,7 +305,7 @@ def _final_hold(rng) -> int:
 
 def _sit(scene, grid, obj, style, rng):
     seated, _ = ph.seated(scene, obj, _seat_spot(obj, rng), rng)
-    walk, route = _approach(grid, ph.feet_of(seated), obj, style, rng)
+    walk, route = _approach(grid, ph.feet_of(seated), obj, style, rng, spot=seated.root_pos[0, :2])
     walk, low = _lower(walk, seated, rng, overlap=int(rng.integers(0, 13)))
     return ph.cat([walk, low, ph.hold(seated, _final_hold(rng))]), route, "end"
 
@@ -337,7 +346,7 @@ def _lie(scene, grid, obj, style, rng):
     turn = float(rng.uniform(-1, 1) * min(0.2, 0.5 * room + 0.05))
     seated, _ = ph.seated(scene, obj, _seat_spot(obj, rng), rng, lean=0.0)
     lying = ph.lying(scene, obj, along, head, rng, depth=depth, turn=turn)
-    walk, route = _approach(grid, ph.feet_of(seated), obj, style, rng)
+    walk, route = _approach(grid, ph.feet_of(seated), obj, style, rng, spot=seated.root_pos[0, :2])
     walk, low = _lower(walk, seated, rng, overlap=int(rng.integers(0, 13)))
     n = int(rng.integers(24, 32))
     u = np.arange(1, n + 1) / n

@@ -51,6 +51,20 @@ def test_sit_height_and_lie_is_horizontal(scene, grid):
     assert abs(spine_axis[2]) < 0.1 * np.linalg.norm(spine_axis)
 
 
+def test_some_sit_clips_start_standing_by_the_seat(scene, grid):
+    """Issue 15: sit approaches start 0.3-2.5 m from where the pelvis ends, a fifth of them within 0.6 m
+    (the body already standing by the seat, turned any way: it turns and sits), so that the data's
+    start-to-end distances reach below 0.5 m; a near start stands in the room, off the furniture."""
+    near, n = 0, 40
+    for seed in range(n):
+        clip = generate_clip(scene, grid, "sit", np.random.default_rng(seed))
+        d = float(np.linalg.norm(clip.root[-1, :2] - clip.root[0, :2]))
+        assert d > 0.3, f"seed {seed}: a sit clip starting {d:.2f} m from its seat pelvis stands in the seat"
+        near += d < 0.5
+    # measured: 6 of 40 here (data version 5, starts measured from the feet: none, the nearest 0.64 m)
+    assert near >= 0.1 * n, f"{near} of {n} sit clips start within 0.5 m"
+
+
 def test_walk_follows_its_path(scene, grid):
     clip = generate_clip(scene, grid, "walk", np.random.default_rng(3))
     d = np.linalg.norm(clip.root[:, None, :2] - clip.path[None], axis=-1).min(1)
