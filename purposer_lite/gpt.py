@@ -156,13 +156,13 @@ class GPTConfig:
 
         Trained on the sit, lie and stand-up clips only (the planner asks it for nothing else), with the loss of
         late steps weighted up to 25 times the first's (``late_weight``, see :func:`step_weights`): the last
-        steps decide where the body ends and whether it touches its seat. Tiny preset, seed 0, the 197 test sit / lie
-        clips, one sample each: trained on every clip with even weights, the samples' final frame was 9.0 cm from
-        the target pose (pelvis 7.1 cm off in xy) and touched the object in 84 % of clips; on these clips 7.3 cm
-        (5.8) and 86 %; with the weights too 6.4 cm (4.7) and 91 % (90 % with the samples of seed 1). The price, on
-        the sit, lie and stand-up test clips: NLL 1.35 -> 1.40 and FD_static to the auto-encoder's reconstructions
-        0.083 -> 0.108 (the poses of the way there are a little less like the data's). Table 1's row 9 keeps the
-        conditioning and trains like the other rows."""
+        steps decide where the body ends and whether it touches its seat. Tiny preset (data version 5), seed 0,
+        the 197 test sit / lie clips, one sample each: trained on every clip with even weights, the samples' final
+        frame was 9.0 cm from the target pose (pelvis 7.1 cm off in xy) and touched the object in 84 % of clips; on
+        these clips 7.3 cm (5.8) and 86 %; with the weights too 6.4 cm (4.7) and 91 % (90 % with the samples of
+        seed 1). The price, on the sit, lie and stand-up test clips: NLL 1.35 -> 1.40 and FD_static to the
+        auto-encoder's reconstructions 0.083 -> 0.108 (the poses of the way there are a little less like the
+        data's). Table 1's row 9 keeps the conditioning and trains like the other rows."""
         return cls(**{**dict(scene="prompt", action="prompt", target="pose", target_via="stream", target_code=True,
                              odometry=True, odometry_train="data", train_actions=("sit", "lie", "stand_up"),
                              late_weight=25.0), **kw})
