@@ -229,11 +229,11 @@ def _approach(grid, feet_goal: Feet, obj, style, rng, spot=None):
     side = np.array([-fwd[1], fwd[0]])
     c = feet_goal.center() + 0.12 * fwd
     route = None
-    # a fifth of the approaches to a seat start within 0.6 m of it, standing by it (0.39 m from the seat is on the feet spot)
+    centre, stand = (feet_goal.center(), None) if spot is None else (spot, feet_goal.center())
+    # a fifth of the approaches to a seat start by it (0.39 m from the seat is on the feet spot)
     near = (0.35, 0.6) if spot is not None and rng.random() < NEAR_START else (0.3, 2.5)
     for _ in range(12):
-        s, d = _start_near(grid, feet_goal.center() if spot is None else spot, fwd, rng, near=near,
-                           stand=None if spot is None else feet_goal.center())
+        s, d = _start_near(grid, centre, fwd, rng, near=near, stand=stand)
         if s is None:
             break
         if d < 0.9:
