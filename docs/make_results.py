@@ -95,6 +95,8 @@ def main(argv=None) -> int:
                 ("noncollision", "non-collision"), ("apd", "APD (m)")]
         out.append("| figure | value |\n|---|---|")
         out += [f"| {label} | {_f(g.get(k), 4)} |" for k, label in keys]
+        if isinstance(g.get("steps"), dict):
+            out.append("\nTraining steps: " + ", ".join(f"{k} {n:,}" for k, n in g["steps"].items()) + ".")
         if g.get("note"):
             out.append(f"\n{g['note']}")
         out.append("")

@@ -117,11 +117,13 @@ def bench_gpt(args) -> dict:
 
     ds = load(args.data)
     vq, vinfo = pretrained_vq(ds, progress=not args.json, device=args.device)   # cached by `bench vq` or a notebook
-    train = GPTTrainConfig(seed=args.seed) if args.steps is None else GPTTrainConfig(steps=args.steps, seed=args.seed)
+    steps = {} if args.steps is None else dict(steps=args.steps)
     idx = encode_split(vq, ds.train)
     test_idx = encode_split(vq, ds.test)
-    res, seconds = {}, 0.0
+    res, seconds, steps_of = {}, 0.0, {}
     for name in ("locomotion", "interaction"):
+        train = GPTTrainConfig.named(name, seed=args.seed, **steps)
+        steps_of[name] = train.steps
         gpt, info = pretrained_gpt(ds, vq, vinfo["path"], getattr(GPTConfig, name)(), train, idx=idx,
                                    progress=not args.json, retrain=True, desc=name, device=args.device)
         seconds += info["train_seconds"]
@@ -134,8 +136,8 @@ def bench_gpt(args) -> dict:
     loco, inter = res["locomotion"], res["interaction"]
     r = lambda v: round(v, 4) if isinstance(v, float) else v
     return dict(train_seconds=round(seconds, 2),
-                train_clips_per_s=round(2 * train.steps * train.batch_size / seconds, 1),
-                train_tokens_per_s=round(2 * train.steps * train.batch_size * idx.shape[1] / seconds, 1),
+                train_clips_per_s=round(sum(steps_of.values()) * train.batch_size / seconds, 1),
+                train_tokens_per_s=round(sum(steps_of.values()) * train.batch_size * idx.shape[1] / seconds, 1),
                 model_flops_per_step=loco["model_flops_per_step"], matmul_peak_gflops=loco["matmul_peak_gflops"],
                 mfu=round((loco["mfu"] * loco["train_seconds"] + inter["mfu"] * inter["train_seconds"]) / seconds, 4),
                 test_nll=round((loco["nll"] + inter["nll"]) / 2, 4),
@@ -149,7 +151,7 @@ def bench_gpt(args) -> dict:
                 target_follow_slope_by_start=inter["target_follow_slope_by_start"],
                 goal_follow_slope=r(loco["goal_follow_slope"]), goal_follow_lateral_cm=r(loco["goal_follow_lateral_cm"]),
                 locomotion={k: r(v) for k, v in loco.items()}, interaction={k: r(v) for k, v in inter.items()},
-                steps=train.steps, test_clips=len(test_idx), vq_checkpoint=vinfo["path"])
+                steps=steps_of, test_clips=len(test_idx), vq_checkpoint=vinfo["path"])
 
 
 def bench_sample(args) -> dict:

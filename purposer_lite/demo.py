@@ -58,7 +58,7 @@ def demo_models(ds, progress: bool = True, device=None):
     locomotion and interaction GPTs (``{name: model}``) and the target-pose model (small: on the CPU).
     ``device``: where the auto-encoder and the GPTs train and run (default: CUDA when present)."""
     vq, vinfo = pretrained_vq(ds, progress=progress, device=device)
-    gpts = {name: pretrained_gpt(ds, vq, vinfo["path"], getattr(GPTConfig, name)(), GPTTrainConfig(),
+    gpts = {name: pretrained_gpt(ds, vq, vinfo["path"], getattr(GPTConfig, name)(), GPTTrainConfig.named(name),
                                  progress=progress, desc=name, device=device)[0] for name in ("locomotion", "interaction")}
     targets, _ = pretrained_targets(ds, progress=progress)
     return vq, gpts, targets

@@ -53,7 +53,7 @@ def run(a) -> dict:
         else:
             vq, vinfo = pretrained_vq(ds, device=device, progress=world.main)
             vq_path = vinfo["path"]
-        train = replace(GPTTrainConfig(seed=a.seed), **({"steps": a.steps} if a.steps else {}))
+        train = replace(GPTTrainConfig.named(a.config, seed=a.seed), **({"steps": a.steps} if a.steps else {}))
         model, info = pretrained_gpt(ds, vq, vq_path, getattr(GPTConfig, a.config)(), train, device=device,
                                      progress=world.main, retrain=a.retrain, desc=a.config)
         with torch.no_grad():

@@ -27,6 +27,30 @@ class GPTTrainConfig:
     corrupt: float = 0.5        # share of past steps read as random indices (T2M-GPT's remedy for exposure bias)
     seed: int = 0
 
+    # the planner's two models, as GPTConfig's: each its own step budget
+    @classmethod
+    def locomotion(cls, **kw) -> "GPTTrainConfig":
+        """1000 steps: the walking model follows its path and its goal long before the interaction model has
+        learnt where to end and how to touch its seat. Tiny preset, data version 6, seed 0 (``bench gpt``, the walk
+        and idle test clips): 1800 steps gave goal-follow slope 0.948, path error 1.39 cm, in 177 s; 1000 steps
+        0.948 and 1.61 cm in 107 s; 800 steps 0.949 and 1.78 cm, but in ``bench long`` one walk of 47 cm path
+        error (at most 9.5 cm with 1000 steps)."""
+        return cls(**{"steps": budget(1000), **kw})
+
+    @classmethod
+    def interaction(cls, **kw) -> "GPTTrainConfig":
+        """The default 1800 steps: at 1400, the final frame's target error 6.4 -> 7.2 cm and contact 0.91 -> 0.86
+        (tiny preset, data version 6, seed 0)."""
+        return cls(**kw)
+
+    @classmethod
+    def named(cls, name: str, **kw) -> "GPTTrainConfig":
+        """The training budget of the planner's configuration ``name`` ("locomotion" or "interaction")."""
+        if name not in ("locomotion", "interaction"):
+            raise ValueError(f"GPTTrainConfig.named: no budget for configuration {name!r}; "
+                             f"the planner's are 'locomotion' and 'interaction'")
+        return getattr(cls, name)(**kw)
+
 
 def corrupt(idx: torch.Tensor, p: float, codes: int, generator: torch.Generator) -> torch.Tensor:
     """``idx (B, T', G)`` with each step replaced by random indices with probability ``p``.

@@ -28,6 +28,17 @@ def test_a_share_scales_every_default_and_nothing_given(monkeypatch):
     assert GPTTrainConfig() != GPTTrainConfig(steps=450)
 
 
+def test_each_planner_configuration_has_its_budget(monkeypatch):
+    monkeypatch.delenv(BUDGET_ENV, raising=False)
+    assert GPTTrainConfig.locomotion().steps == 1000 and GPTTrainConfig.interaction() == GPTTrainConfig()
+    assert GPTTrainConfig.named("locomotion", seed=3) == GPTTrainConfig(steps=1000, seed=3)
+    assert GPTTrainConfig.locomotion(steps=7).steps == 7                # an explicit count is kept
+    monkeypatch.setenv(BUDGET_ENV, "0.25")
+    assert (GPTTrainConfig.locomotion().steps, GPTTrainConfig.named("interaction").steps) == (250, 450)
+    with pytest.raises(ValueError, match="no budget for configuration 'walking'.*'locomotion' and 'interaction'"):
+        GPTTrainConfig.named("walking")
+
+
 @pytest.mark.parametrize("text", ["abc", "0", "-0.5", "1.5", "nan", "inf"])
 def test_a_bad_budget_names_the_variable(monkeypatch, text):
     monkeypatch.setenv(BUDGET_ENV, text)
