@@ -128,7 +128,8 @@ def main(argv=None) -> int:
     if lo:
         out.append(f"## Long-term chains (`bench long`){_when(lo)}\n")
         keys = ["lists", "samples_per_segment_mean", "path_err_cm_mean", "target_err_cm_mean", "target_err_cm_max",
-                "seam_jump_ratio_max", "frame_jump_ratio_max", "jump_frames_over_3x", "frames", "contact", "noncollision",
+                "seam_jump_ratio_max", "frame_jump_ratio_max", "jump_frames_over_3x", "frames", "contact", "interactions",
+                "contact_segments", "noncollision",
                 "generate_seconds_median"]
         out.append("| figure | value |\n|---|---|")
         out += [f"| {k} | {_f(lo.get(k), 4)} |" for k in keys]
@@ -145,7 +146,11 @@ def main(argv=None) -> int:
         out.append(f"From an empty cache (build the data, train the auto-encoder, both GPTs and the target-pose model, "
                    f"generate): {de['empty_cache_seconds']:.0f} s; cached: {', '.join(f'{x:.1f}' for x in de['cached_seconds'])} s. "
                    f"The motion ({de['commands']}): {m['frames']} frames, seam jump ratio {m['seam_jump_ratio']}, "
-                   f"non-collision {m['noncollision']}, contact {m['contact']}. {de.get('machine_note', '')}\n")
+                   f"non-collision {m['noncollision']}, contact {m['contact']}.")
+        if de.get("empty_cache_seconds_paired"):
+            out.append("From an empty cache, back to back: " + ", ".join(
+                f"`{c}` {t:.0f} s" for c, t in de["empty_cache_seconds_paired"].items()) + ".")
+        out.append(f"{de.get('machine_note', '')}\n")
     mo = _load("bench_mocap.json")
     if mo:
         when = f" (commit `{mo['commit']}`)" if "commit" in mo else ""
@@ -223,7 +228,9 @@ def main(argv=None) -> int:
                 f"({g['path_err_cm']:.1f} cm).")
         if lo:
             para += (f" In the long-term chains of `bench long` the interactions end within 2 cm of their object in "
-                f"{lo['contact']:.0%} of the commands (mean over the lists), the target error being "
+                f"{lo['contact']:.0%} of the commands (mean over the lists"
+                + (f"; {lo['contact_segments']:.0%} of all {lo['interactions']} interactions" if "contact_segments" in lo else "")
+                + "), the target error being "
                 f"{lo['target_err_cm_mean']:.1f} cm on average and up to {lo['target_err_cm_max']:.0f} cm.")
             if "jump_frames_over_3x" in lo:
                 para += (f" Inside the clips, {lo['jump_frames_over_3x']} of {lo['frames']} frames jump by more than 3x the "

@@ -209,7 +209,7 @@ def bench_long(args) -> dict:
     ds = load(args.data) if args.data else load_or_build("tiny", progress=not args.json)
     vq, gpts, targets = demo_models(ds, progress=not args.json)
     config = LongTermConfig(candidates=args.candidates)
-    runs, errs, seconds, samples, n_segments = [], {}, [], 0, 0
+    runs, errs, seconds, samples, n_segments, touched = [], {}, [], 0, 0, []
     for i in range(args.lists):
         commands, seed = LONG_COMMANDS[i % len(LONG_COMMANDS)], args.seed + i
         cmds = parse_commands(commands)
@@ -228,6 +228,7 @@ def bench_long(args) -> dict:
                 errs.setdefault("path_walk", []).append(s["path_err_cm"])
             if "target_err_cm" in s:
                 errs.setdefault(f"target_{s['action']}", []).append(s["target_err_cm"])
+        touched += [s["contact_002"] for s in rep["segments"] if "contact_002" in s]
         samples += sum(s["samples"] for s in rep["segments"])
         n_segments += len(rep["segments"])
         runs.append(dict(commands=commands, seed=seed, scene_id=scene.id, seam_jump_ratio=rep["seam_jump_ratio"],
@@ -251,6 +252,8 @@ def bench_long(args) -> dict:
                 frame_jump_ratio_max=max(r["frame_jump_ratio_max"] for r in runs),
                 jump_frames_over_3x=sum(r["jump_frames_over_3x"] for r in runs), frames=sum(r["frames"] for r in runs),
                 contact=round(statistics.mean(contacts), 3) if contacts else None,
+                # the lists' shares above weigh a list of one interaction like one of three; pooled, every segment alike
+                interactions=len(touched), contact_segments=round(sum(touched) / len(touched), 3) if touched else None,
                 noncollision=round(statistics.mean(r["noncollision"] for r in runs), 4),
                 generate_seconds_median=round(statistics.median(seconds), 2),
                 segments_within_bound=round(sum(inside) / len(inside), 3), segments_outside_bound=len(inside) - sum(inside),

@@ -480,8 +480,8 @@ def test_late_steps_weigh_more_in_the_training_loss(monkeypatch):
         ce = torch.nn.functional.cross_entropy(m(idx).flatten(0, 2), idx.flatten(), reduction="none").view(3, 4, 2)
     ww = step_weights(4, 9.0)
     want = float((ce.mean(-1) * ww).sum() / (ww.sum() * 3))
-    assert abs(float(_Loss(m)(idx, None, idx)) - want) < 1e-5
-    assert abs(float(m.nll(idx)) - float(ce.mean())) < 1e-5            # evaluation: every step alike
+    assert abs(float(_Loss(m)(idx, None, idx).detach()) - want) < 1e-5
+    assert abs(float(m.nll(idx).detach()) - float(ce.mean())) < 1e-5            # evaluation: every step alike
     assert abs(want - float(ce.mean())) > 1e-4                          # ... which is another number
     assert GPTConfig.interaction().late_weight > 1 and GPTConfig.locomotion().late_weight == 1
     for bad in (0.5, float("nan"), float("inf"), True, "3"):

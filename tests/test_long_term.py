@@ -258,3 +258,26 @@ def test_motion_report_sees_a_jump_inside_a_clip(debug_dataset):
     assert rep["jump_frames_over_3x"] == 1
     assert abs(rep["frame_jump_ratio_max"] - 5) < base["frame_jump_ratio_max"] + 0.01
     assert rep["seam_jump_ratio"] == base["seam_jump_ratio"]
+
+
+def test_bench_long_reports_every_segment_it_ran(debug_dataset, debug_dataset_dir, monkeypatch):
+    """``bench long`` with untrained models on the debug rooms: the pooled contact is over every sit / lie segment
+    of every list, the lists' contact is the mean of their shares, and the samples are counted per segment."""
+    import argparse
+
+    import purposer_lite.demo as demo
+    from purposer_lite.bench import bench_long
+
+    vq, loco, inter, targets = _untrained(debug_dataset)
+    monkeypatch.setattr(demo, "demo_models", lambda ds, progress=True: (vq, {"locomotion": loco, "interaction": inter},
+                                                                         targets))
+    reports = []
+    orig = demo.motion_report
+    monkeypatch.setattr(demo, "motion_report", lambda *a: reports.append(orig(*a)) or reports[-1])
+    out = bench_long(argparse.Namespace(data=str(debug_dataset_dir), lists=2, candidates=2, seed=0, json=True))
+    assert out["lists"] == len(reports) >= 1 and out["candidates"] == 2 and out["samples_per_segment_mean"] == 2
+    touched = [s["contact_002"] for r in reports for s in r["segments"] if "contact_002" in s]
+    assert out["interactions"] == len(touched) >= 1
+    assert out["contact_segments"] == round(sum(touched) / len(touched), 3)
+    assert out["contact"] == round(sum(r["contact"] for r in reports) / len(reports), 3)
+    assert out["frames"] == sum(r["frames"] for r in reports)
