@@ -165,9 +165,10 @@ def main(argv=None) -> int:
                 ("mpjpe_cm", "tiny auto-encoder (synthetic training), every window (cm)"),
                 ("mpjpe_cm_test_windows", "the same, the test windows (cm)"),
                 ("mpjpe_cm_finetuned", f"after {ft['steps']} fine-tuning steps ({ft['seconds']:.0f} s), test windows (cm)"),
-                ("mpjpe_cm_finetuned_train_windows", "after fine-tuning, the train windows (cm)")]
+                ("mpjpe_cm_finetuned_train_windows", "after fine-tuning, the train windows (cm)"),
+                ("mpjpe_cm_finetuned_own_windows_only", "the same fine-tune without the time-scaled copies, test windows (cm)")]
         out.append("| figure | value |\n|---|---|")
-        out += [f"| `{k}`: {label} | {_f(mo.get(k), 4)} |" for k, label in rows]
+        out += [f"| `{k}`: {label} | {_f(mo.get(k), 4)} |" for k, label in rows if k in mo]
         worst = sorted(mo["retarget_per_joint_cm"].items(), key=lambda kv: -kv[1])[:4]
         prop = (f" Laid exactly along the source's segments, ours would still be {mo['proportions_err_cm']:.1f} cm from "
                 f"its joints on average: that much no choice of rotations removes; the rest is our rigid pelvis, which "
@@ -176,6 +177,10 @@ def main(argv=None) -> int:
         ftj = mo.get("mpjpe_cm_finetuned_per_joint")
         ftw = (f" (worst: {', '.join(f'{k} {v:.1f} cm' for k, v in sorted(ftj.items(), key=lambda kv: -kv[1])[:3])})"
                if ftj else "")
+        sp = mo["windows"].get("speeds")
+        scaled = (f" The fine-tune also reads {mo['windows']['train_time_scaled']} windows of the same frames played at "
+                  f"speeds {', '.join(map(str, sp))}; without them the test windows end at "
+                  f"{mo['mpjpe_cm_finetuned_own_windows_only']:.1f} cm." if sp and "mpjpe_cm_finetuned_own_windows_only" in mo else "")
         out.append(f"\nThe retargeting error comes from the two skeletons' proportions, not from the solved rotations "
                    f"(bones keep the source's direction to {mo['bone_dir_err_deg']:.1f} degrees on average): the source's "
                    f"torso is short for its legs next to ours, so the upper body carries it "
@@ -183,7 +188,7 @@ def main(argv=None) -> int:
                    f"does not reconstruct this take; {ft['steps']} steps on its first 75 % bring the held-out last 25 % to "
                    f"{mo['mpjpe_cm_finetuned']:.1f} cm{ftw}, while the train windows reach "
                    f"{mo['mpjpe_cm_finetuned_train_windows']:.1f} cm: {mo['windows']['train']} windows of one take are little "
-                   f"data.\n")
+                   f"data.{scaled}\n")
         if mo.get("note"):
             out.append(f"Measured with {mo['note']}.\n")
     ts, tf = _load("test_suite.json"), _load("test_suite_full_budget.json")

@@ -20,6 +20,19 @@ from data_synth.checks import positive_int, seed_arg
 from .training import device_arg
 
 
+def speeds_arg(text: str) -> tuple:
+    """``type=`` for ``--speeds``: comma-separated positive numbers, or 'none'."""
+    if text.strip().lower() in ("none", ""):
+        return ()
+    try:
+        out = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"speeds must be comma-separated numbers such as 0.8,1.25 (or none), got {text!r}") from None
+    if not all(0 < v < float("inf") for v in out):
+        raise argparse.ArgumentTypeError(f"speeds must be positive, got {text!r}")
+    return out
+
+
 # the per-segment bounds a long-term motion is held to (issue 16): walk path error and target error, cm
 LONG_BOUNDS_CM = dict(path=10.0, target=8.0)
 
@@ -71,7 +84,7 @@ def bench_mocap(args) -> dict:
     from data_synth.dataset import load_or_build
 
     from .metrics import foot_skate
-    from .mocap.dataset import WindowConfig, take_splits
+    from .mocap.dataset import SPEEDS, WindowConfig, take_splits, windows
     from .mocap.retarget import import_bvh, retarget_error
     from .train_vq import evaluate_vq, finetune_vq, pretrained_vq
 
@@ -79,28 +92,40 @@ def bench_mocap(args) -> dict:
     motion = import_bvh(args.bvh, joint_map=args.map)
     import_s = time.perf_counter() - t0
     rt = retarget_error(motion)
-    splits = take_splits(motion, WindowConfig(), seed=args.seed)
+    speeds = SPEEDS if args.speeds is None else args.speeds
+    splits = take_splits(motion, WindowConfig(), seed=args.seed, speeds=speeds)
+    own = len(windows(motion.frames, WindowConfig())["train"])     # the take's own train windows come first
     vq, vinfo = pretrained_vq(load_or_build("tiny", progress=not args.json), progress=not args.json, device=args.device)
-    every = {k: torch.cat([splits["train"][k], splits["test"][k]]) for k in ("root", "rot6d", "joints")}
+    every = {k: torch.cat([splits["train"][k][:own], splits["test"][k]]) for k in ("root", "rot6d", "joints")}
     before_all, before_test = evaluate_vq(vq, every), evaluate_vq(vq, splits["test"])
     t1 = time.perf_counter()
     tuned, info = finetune_vq(vq, splits["train"], steps=args.finetune_steps, seed=args.seed, progress=not args.json)
     finetune_s = time.perf_counter() - t1
-    after_test, after_train = evaluate_vq(tuned, splits["test"]), evaluate_vq(tuned, splits["train"])
+    after_test = evaluate_vq(tuned, splits["test"])
+    after_train = evaluate_vq(tuned, {k: v[:own] for k, v in splits["train"].items()})
+    plain = {}
+    if speeds:          # the same fine-tune on the take's own windows only: what the time-scaled copies add
+        alone, _ = finetune_vq(vq, {k: v[:own] for k, v in splits["train"].items()}, steps=args.finetune_steps,
+                               seed=args.seed, progress=not args.json)
+        plain = dict(mpjpe_cm_finetuned_own_windows_only=round(evaluate_vq(alone, splits["test"])["mpjpe_cm"], 3))
     return dict(file=str(args.bvh), joint_map=motion.info["joint_map"], source_fps=motion.info["source_fps"],
                 frames=motion.frames, seconds=motion.info["seconds"], import_seconds=round(import_s, 3),
                 retarget_err_cm=round(rt["retarget_err_cm"], 3), bone_dir_err_deg=round(rt["bone_dir_err_deg"], 4),
                 proportions_err_cm=round(rt["proportions_err_cm"], 3),
                 retarget_per_joint_cm=rt["per_joint_cm"], foot_skate=round(foot_skate(motion.joints[None]), 4),
-                windows=dict(train=len(splits["train"]["root"]), test=len(splits["test"]["root"]), frames=WindowConfig().frames),
+                windows=dict(train=own, test=len(splits["test"]["root"]), frames=WindowConfig().frames,
+                             train_time_scaled=len(splits["train"]["root"]) - own, speeds=list(speeds)),
                 mpjpe_cm=round(before_all["mpjpe_cm"], 3), mpjpe_cm_test_windows=round(before_test["mpjpe_cm"], 3),
                 mpjpe_cm_finetuned=round(after_test["mpjpe_cm"], 3),
                 mpjpe_cm_finetuned_train_windows=round(after_train["mpjpe_cm"], 3),
+                **plain,
                 mpjpe_cm_finetuned_per_joint={k: round(v, 2) for k, v in after_test["per_joint_cm"].items()},
                 finetune=dict(steps=info["steps"], batch_size=info["config"]["batch_size"], lr=info["config"]["lr"],
                               normaliser="refitted to the take" if info["refit_normalizer"] else "kept",
                               seconds=round(finetune_s, 2),
-                              on="the take's train windows (its first 75% of frames)",
+                              on="the take's train windows (its first 75% of frames)"
+                                 + (f" and those of the same frames played at speeds {', '.join(map(str, speeds))}"
+                                    if speeds else ""),
                               measured_on="its test windows (the last 25%)"),
                 vq_checkpoint=vinfo["path"], threads=torch.get_num_threads())
 
@@ -291,6 +316,9 @@ def main(argv=None) -> int:
     mp.add_argument("--bvh", required=True, help="a BVH file (e.g. ../shared/mocap/cmu_131_02.bvh)")
     mp.add_argument("--map", default=None, help="joint-name map (default: the built-in map that fits the file)")
     mp.add_argument("--finetune-steps", type=positive_int, default=300, help="fine-tuning steps on the take's train windows")
+    mp.add_argument("--speeds", type=speeds_arg, default=None,
+                    help="also fine-tune on the take's train part played at these speeds, comma-separated "
+                         "(default: purposer_lite.mocap.dataset.SPEEDS; 'none': the take's own windows only)")
     mp.add_argument("--seed", type=seed_arg, default=0)
     mp.add_argument("--device", type=device_arg, default=None, help="cpu or cuda (default: cuda when present)")
     mp.add_argument("--json", action="store_true")

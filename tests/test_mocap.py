@@ -13,7 +13,7 @@ from data_synth.skeleton import JOINT_INDEX, NUM_JOINTS
 from purposer_lite.mocap import (BVHError, RetargetError, export_bvh, import_bvh, read_bvh, retarget_error, to_bvh,
                                  write_bvh)
 from purposer_lite.mocap.bvh import ORDERS, euler_to_matrix, matrix_to_euler
-from purposer_lite.mocap.dataset import WindowConfig, take_splits, windows
+from purposer_lite.mocap.dataset import WindowConfig, take_splits, time_scaled, windows
 
 
 @pytest.fixture(scope="module")
@@ -485,3 +485,65 @@ MOTION
 Frames: 2
 Frame Time: 0.0083333
 """ + "\n".join(" ".join(["0", "17", "0"] + ["0"] * 75) for _ in range(2)) + "\n"
+
+
+def _motion(root, rot6d):
+    """An ImportedMotion of our own motion (its joints by forward kinematics, the source = its joints)."""
+    from purposer_lite.features import motion_joints
+    from purposer_lite.mocap.retarget import ImportedMotion
+
+    j = motion_joints(root[None], rot6d[None])[0]
+    return ImportedMotion(root.clone(), rot6d.clone(), j, j.clone(), dict(frames=len(root)))
+
+
+def test_time_scaled_plays_the_take_faster_and_slower(clip):
+    root, rot6d, _ = clip
+    m = _motion(root, rot6d)
+    same = time_scaled(m, 1.0)
+    assert torch.allclose(same.joints, m.joints, atol=1e-6) and same.frames == m.frames
+    fast = time_scaled(m, 2.0)                        # every other frame
+    assert fast.frames == 32 and torch.allclose(fast.joints, m.joints[::2], atol=1e-5)
+    assert torch.allclose(fast.source, m.joints[::2], atol=1e-5)
+    slow = time_scaled(m, 0.5, frames=40)             # the first 40 frames, twice as long
+    assert slow.frames == 79 and torch.allclose(slow.joints[::2], m.joints[:40], atol=1e-5)
+    mid = 0.5 * (m.root[10] + m.root[11])             # in between: the root halfway
+    assert torch.allclose(slow.root[21], mid, atol=1e-6)
+    for bad in (0, -1.0, float("nan"), True, "2"):
+        with pytest.raises(ValueError, match="speed must be a positive number"):
+            time_scaled(m, bad)
+    with pytest.raises(ValueError, match="frames must be an integer"):
+        time_scaled(m, 1.0, frames=1000)
+
+
+def test_time_scaled_train_windows_never_hold_a_test_frame(clip):
+    root, rot6d, _ = clip
+    root, rot6d = root.repeat(4, 1), rot6d.repeat(4, 1, 1)          # 256 frames
+    cfg = WindowConfig(stride=16)
+    cut = windows(len(root), cfg)["test"][0]
+    root = root.clone()
+    root[cut:, 2] += 0.5                                            # test frames: the body half a metre up
+    m = _motion(root, rot6d)
+    plain = take_splits(m, cfg, speeds=())
+    aug = take_splits(m, cfg, speeds=(0.5, 2.0))
+    own = len(windows(m.frames, cfg)["train"])
+    assert len(plain["train"]["root"]) == own
+    for k in plain["test"]:                                         # test windows: the same whatever the speeds
+        assert torch.equal(plain["test"][k], aug["test"][k])
+        assert torch.equal(plain["train"][k], aug["train"][k][:own])  # the take's own windows come first
+    n = lambda frames: len(range(0, frames - cfg.frames + 1, cfg.stride))
+    assert len(aug["train"]["root"]) == own + n(2 * cut - 1) + n((cut - 1) // 2 + 1)
+    low = root[:cut, 2].max() + 1e-4
+    assert aug["train"]["root"][..., 2].max() < low < aug["test"]["root"][..., 2].max()
+    from purposer_lite.features import motion_joints                # each window is a body: FK gives its joints
+    assert (motion_joints(aug["train"]["root"], aug["train"]["rot6d"]) - aug["train"]["joints"]).norm(dim=-1).max() < 1e-4
+
+
+def test_bench_mocap_speeds_argument():
+    import argparse
+
+    from purposer_lite.bench import speeds_arg
+
+    assert speeds_arg("0.8,1.25") == (0.8, 1.25) and speeds_arg("none") == () and speeds_arg("2") == (2.0,)
+    for bad in ("0,1", "-1", "fast", "1,,2", "inf"):
+        with pytest.raises(argparse.ArgumentTypeError, match="speeds must be"):
+            speeds_arg(bad)
