@@ -194,3 +194,26 @@ def test_cached_training_depends_on_the_seed_alone(tmp_path, monkeypatch, debug_
     other, _ = pretrained_vq(debug_dataset, SMALL, VQTrainConfig(steps=12, batch_size=8, reset_every=5, seed=1),
                              progress=False)
     assert not torch.equal(other.state_dict()["quantizer.codebooks"], weights[0]["quantizer.codebooks"])
+
+
+def test_interaction_clips_drawn_more_often(debug_dataset):
+    from purposer_lite.train_vq import clip_weights
+    from data_synth.actions import ACTIONS
+
+    split = debug_dataset.train
+    w = clip_weights(split, 2.0)
+    inter = torch.isin(split["action"], torch.tensor([ACTIONS.index("sit"), ACTIONS.index("lie")]))
+    assert 0 < inter.sum() < len(inter)
+    assert torch.equal(w, torch.where(inter, 2.0, 1.0))
+    assert clip_weights(split, 1.0) is None                                   # all alike: uniform draws
+    assert clip_weights({k: v for k, v in split.items() if k != "action"}, 2.0) is None
+    walks = {k: v[~inter] for k, v in split.items()}
+    assert clip_weights(walks, 3.0) is None                                   # no sit / lie clip: uniform
+    # drawn with these weights, sit / lie clips fill twice their share of a batch
+    g = torch.Generator().manual_seed(0)
+    share = inter[torch.multinomial(w, 20000, replacement=True, generator=g)].float().mean()
+    p = float(inter.float().mean())
+    assert abs(float(share) - 2 * p / (1 + p)) < 0.02
+    for bad in (0, -1.0, float("nan"), True):
+        with pytest.raises(ValueError, match="interaction_weight must be a positive number"):
+            VQTrainConfig(interaction_weight=bad)
