@@ -226,8 +226,8 @@ def main(argv=None) -> int:
         out.append("## What the models do not do yet\n")
         para = (f"The interaction model follows a moved target pose (`target_follow_slope` "
                 f"{g['target_follow_slope']:.2f}; 1 would follow it fully{_by_start(g)}), but its samples end "
-                f"{g['target_err_cm']:.1f} cm from the target on average, against about 4.3 cm for the auto-encoder's "
-                f"own reconstructions, and {g['contact_002']:.0%} of them end within 2 cm of their object"
+                f"{g['target_err_cm']:.1f} cm from the target on average, against about 3.8 cm for the auto-encoder's "
+                f"own reconstructions of the sit / lie clips (at fe522f6), and {g['contact_002']:.0%} of them end within 2 cm of their object"
                 + (f" ({g1['contact_002']:.0%} with seed 1)" if g1 else "") + ". The locomotion "
                 f"model follows its goal (`goal_follow_slope` {g['goal_follow_slope']:.2f}) and its path "
                 f"({g['path_err_cm']:.1f} cm).")

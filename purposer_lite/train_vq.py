@@ -31,9 +31,10 @@ class VQTrainConfig:
     reset_every: int = 50       # dead-code reset period (steps); 0 disables
     seed: int = 0
     # sit and lie clips are drawn this many times as often as the others: their last frames are what contact
-    # and target error judge, and a lying body is the hardest pose to rebuild (tiny, seed 0: reconstructions of
-    # the test sit / lie clips in contact 0.924 -> 0.964, final-frame error 4.29 -> 3.95 cm, test MPJPE
-    # 2.43 -> 2.37 cm; walks' final frames 3.71 -> 4.21 cm). 1: every clip alike
+    # and target error judge, and a lying body is the hardest pose to rebuild (tiny, seed 0, against 1: the
+    # reconstructions of the test sit / lie clips within 2 cm of their object 0.924 -> 0.949, their final
+    # frames 4.29 -> 3.78 cm from the clips'; test MPJPE 2.43 -> 2.45 cm; walks' final frames 3.71 -> 4.50 cm;
+    # bench gpt's interaction contact 0.909 -> 0.939, target error 6.44 -> 6.20 cm). 1: every clip alike
     interaction_weight: float = 2.0
 
     def __post_init__(self):

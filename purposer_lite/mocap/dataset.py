@@ -10,9 +10,12 @@ standing height and moves under 0.2 m/s.
 
 For fine-tuning on one take, :func:`take_splits` also cuts train windows from time-scaled copies of the
 take's train part (:func:`time_scaled`, ``speeds``): the same movements played faster and slower, so that
-a short take teaches more than its own tempo (on the CMU take of ``bench mocap``: held-out error 5.15 ->
-4.42 cm after 300 steps; docs/results/bench_mocap.json). The copies are made from the frames before the
-first test window only, and the test windows are never scaled.
+a short take shows its movements at more than one tempo. The copies are made from the frames before the
+first test window only, and the test windows are never scaled. What they buy depends on the model: on the
+CMU take of ``bench mocap`` (300 steps, fine-tune seeds 0 / 1 / 2), held-out error 4.42 / 4.63 / 4.63 cm
+against 5.15 / 5.06 / 5.12 cm without them, starting from one tiny auto-encoder, but 4.92 / 4.60 / 4.83
+against 4.79 / 4.78 / 4.81 cm from the default one (sit and lie clips drawn twice as often): a gain of
+0.5 cm, then none. ``speeds=()`` turns them off.
 """
 from __future__ import annotations
 
@@ -36,8 +39,7 @@ from data_synth.skeleton import ANKLE_HEIGHT, JOINT_INDEX, forward_kinematics
 
 from .retarget import FPS, ImportedMotion, import_bvh, resample
 
-# playback speeds of the train part's time-scaled copies (1.6: 60 % faster); on the CMU take, 4 speeds
-# (0.7-1.4) reached 4.59 cm and 6 (0.6-1.6) 4.42 cm against 5.15 cm without copies, at the same 300 steps
+# playback speeds of the train part's time-scaled copies (1.6: 60 % faster); see the module docstring
 SPEEDS = (0.6, 0.75, 0.9, 1.1, 1.3, 1.6)
 
 ROOM_MARGIN = 1.0          # metres of floor between the take's farthest pelvis position and a wall
