@@ -14,7 +14,7 @@ a short take shows its movements at more than one tempo. The copies are made fro
 first test window only, and the test windows are never scaled. What they buy depends on the model: on the
 CMU take of ``bench mocap`` (300 steps, fine-tune seeds 0 / 1 / 2), held-out error 4.42 / 4.63 / 4.63 cm
 against 5.15 / 5.06 / 5.12 cm without them, starting from one tiny auto-encoder, but 4.92 / 4.60 / 4.83
-against 4.79 / 4.78 / 4.81 cm from the default one (sit and lie clips drawn twice as often): a gain of
+against 4.79 / 4.78 / 4.81 cm from the one of fe522f6 (sit and lie clips drawn twice as often): a gain of
 0.5 cm, then none. ``speeds=()`` turns them off.
 """
 from __future__ import annotations
