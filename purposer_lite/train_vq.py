@@ -34,8 +34,10 @@ class VQTrainConfig:
     # and target error judge, and a lying body is the hardest pose to rebuild. Tiny, seed 0, weight 1 / 2 / 3:
     # the reconstructions of the test sit / lie clips within 2 cm of their object 0.924 / 0.949 / 0.980 (lie
     # 0.867 / 0.880 / 0.960), their final frames 4.29 / 3.78 / 3.58 cm from the clips', test MPJPE
-    # 2.43 / 2.45 / 2.36 cm; walks' final frames 3.71 / 4.50 / 4.40 cm. 1: every clip alike
-    interaction_weight: float = 3.0
+    # 2.43 / 2.45 / 2.36 cm; walks' final frames 3.71 / 4.50 / 4.40 cm. What counts is the interaction GPT's
+    # samples (bench gpt, GPT seeds 0 and 1): contact 0.909, 0.904 / 0.939, 0.954 / 0.914, 0.929, target error
+    # 6.44, 6.36 / 6.20, 5.56 / 6.34, 5.73 cm: 2 is best there, so 2 it is. 1: every clip alike
+    interaction_weight: float = 2.0
 
     def __post_init__(self):
         w = self.interaction_weight
