@@ -85,6 +85,13 @@ def main(argv=None) -> int:
         out.append(f"## The auto-encoder (`bench vq`){_when(v)}\n")
         out.append(f"{v['steps']} steps in {v['train_seconds']:.0f} s; test MPJPE {v['test_mpjpe_cm']:.2f} cm, root error "
                    f"{v['test_root_err_cm']:.2f} cm; codes used per book {min(v['codes_used_frac']):.3f}-{max(v['codes_used_frac']):.3f}.\n")
+        ti = v.get("test_interactions")
+        if ti:
+            out.append(f"Its reconstructions of the {ti['clips']} test sit / lie clips (the ceiling under every generated "
+                       f"interaction): final frames {ti['final_frame_err_cm']:.2f} cm from the clips', within 2 cm of their "
+                       f"object {ti['contact_002']:.3f} (sit {ti.get('contact_002_sit', float('nan')):.3f}, lie "
+                       f"{ti.get('contact_002_lie', float('nan')):.3f}); sit / lie clips drawn "
+                       f"{v.get('interaction_weight', 1):g} times as often in training.\n")
     g, g1 = _load("bench_gpt.json"), _load("bench_gpt_seed1.json")
     if g:
         out.append(f"## The two GPT configurations (`bench gpt`){_when(g)}\n")
@@ -226,8 +233,9 @@ def main(argv=None) -> int:
         out.append("## What the models do not do yet\n")
         para = (f"The interaction model follows a moved target pose (`target_follow_slope` "
                 f"{g['target_follow_slope']:.2f}; 1 would follow it fully{_by_start(g)}), but its samples end "
-                f"{g['target_err_cm']:.1f} cm from the target on average, against about 3.8 cm for the auto-encoder's "
-                f"own reconstructions of the sit / lie clips (at fe522f6), and {g['contact_002']:.0%} of them end within 2 cm of their object"
+                f"{g['target_err_cm']:.1f} cm from the target on average, against "
+                + (f"{v['test_interactions']['final_frame_err_cm']:.1f} cm" if v and v.get("test_interactions") else "about 3.8 cm")
+                + f" for the auto-encoder's own reconstructions of the sit / lie clips, and {g['contact_002']:.0%} of them end within 2 cm of their object"
                 + (f" ({g1['contact_002']:.0%} with seed 1)" if g1 else "") + ". The locomotion "
                 f"model follows its goal (`goal_follow_slope` {g['goal_follow_slope']:.2f}) and its path "
                 f"({g['path_err_cm']:.1f} cm).")

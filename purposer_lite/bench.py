@@ -58,6 +58,7 @@ def bench_vq(args) -> dict:
     from data_synth.dataset import load
 
     from .autoencoder import VQConfig
+    from .evaluate import reconstruction_at_interactions
     from .train_vq import VQTrainConfig, evaluate_vq, pretrained_vq
 
     ds = load(args.data)
@@ -72,7 +73,9 @@ def bench_vq(args) -> dict:
                 perplexity_per_book=[round(p, 2) for p in ev["perplexity_per_book"]],
                 codes_used_frac=[round(u, 3) for u in ev["codes_used_frac"]],
                 dead_code_resets=info["dead_code_resets"], device=str(next(model.parameters()).device),
-                batch_size=train.batch_size,
+                batch_size=train.batch_size, interaction_weight=train.interaction_weight,
+                # the test sit / lie clips rebuilt: the ceiling under the GPTs' target error and contact
+                test_interactions=reconstruction_at_interactions(model, ds),
                 threads=torch.get_num_threads(), checkpoint=info["path"])
 
 

@@ -54,6 +54,30 @@ def physics(ds, split: str, clip_ids, root, rot6d, threshold=metrics.CONTACT_M):
     return (nonc, cont) if many else (nonc, cont[0])
 
 
+@torch.no_grad()
+def reconstruction_at_interactions(vq: MotionVQ, ds, split: str = "test") -> dict:
+    """The auto-encoder's own reconstructions of the split's sit / lie clips: the mean joint error of their
+    final frames (``final_frame_err_cm``) and the share that ends within ``metrics.CONTACT_M`` of the target
+    object (``contact_002``, per action too). Every generated interaction is decoded by this auto-encoder, so
+    these are the ceiling under the GPTs' target error and contact. Empty when the split has no such clip."""
+    data = ds.splits[split]
+    ids = clips_of(data, ("sit", "lie")).nonzero().flatten()
+    if len(ids) == 0:
+        return {}
+    idx = encode_split(vq, {k: v[ids] for k, v in data.items()})
+    root, rot6d = decode(vq, idx)
+    final = (motion_joints(root, rot6d)[:, -1] - data["joints"][ids, -1]).norm(dim=-1).mean(-1)
+    _, contact = physics(ds, split, ids.tolist(), root, rot6d, metrics.CONTACT_M)
+    acts = data["action"][ids]
+    out = dict(clips=len(ids), final_frame_err_cm=round(100 * float(final.mean()), 3),
+               contact_002=round(sum(contact) / len(contact), 4))
+    for a in ("sit", "lie"):
+        sel = (acts == ACTIONS.index(a)).nonzero().flatten().tolist()
+        if sel:
+            out[f"contact_002_{a}"] = round(sum(contact[i] for i in sel) / len(sel), 4)
+    return out
+
+
 def bodies(root: torch.Tensor, rot6d: torch.Tensor):
     """Joints ``(..., T, J, 3)`` and markers ``(..., T, M, 3)`` of motions."""
     from data_synth.body_surface import markers

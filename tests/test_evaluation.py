@@ -199,3 +199,33 @@ def test_evaluate_gpt_on_the_clips_of_given_actions(debug_dataset):
     if missing:
         with pytest.raises(ValueError, match="has no clip of"):
             evaluate_gpt(gpt, vq, debug_dataset, split="train", actions=(missing[0],))
+
+
+def test_reconstruction_at_interactions_known_answers(debug_dataset, monkeypatch):
+    import types
+
+    import purposer_lite.evaluate as E
+    from purposer_lite.train_gpt import clips_of
+
+    d = debug_dataset.test
+    inter = clips_of(d, ("sit", "lie"))
+    assert inter.any()
+    lift = {"z": 0.0}
+    # a perfect auto-encoder: the clips come back as they are (then raised by lift["z"])
+    monkeypatch.setattr(E, "encode_split", lambda vq, split: torch.arange(len(split["root"])))
+
+    def decode(vq, idx):
+        ids = inter.nonzero().flatten()[idx]
+        root = d["root"][ids].clone()
+        root[..., 2] += lift["z"]
+        return root, d["rot6d"][ids]
+
+    monkeypatch.setattr(E, "decode", decode)
+    out = E.reconstruction_at_interactions(None, debug_dataset)
+    assert out["clips"] == int(inter.sum()) and out["final_frame_err_cm"] < 1e-3 and out["contact_002"] == 1.0
+    assert set(out) >= {"contact_002_sit", "contact_002_lie"} or set(out) >= {"contact_002_sit"}
+    lift["z"] = 1.5                                  # 1.5 m up: above every object, every joint 150 cm off
+    out = E.reconstruction_at_interactions(None, debug_dataset)
+    assert abs(out["final_frame_err_cm"] - 150.0) < 1e-3 and out["contact_002"] == 0.0
+    walks = types.SimpleNamespace(splits={"test": {k: v[~inter] for k, v in d.items()}})
+    assert E.reconstruction_at_interactions(None, walks) == {}
