@@ -37,6 +37,7 @@ from .scene import Scene
 
 ACTIONS: tuple[str, ...] = ("walk", "sit", "stand_up", "lie", "idle")
 OBJECT_ACTIONS = ("sit", "stand_up", "lie")
+CONTACT_ACTIONS = ("sit", "lie")   # end touching their object: contact and target error judge their last frame
 CONTACT_THRESHOLD = 0.02   # body-to-object distance counted as contact (m), as in HUMANISE
 NEAR_START = 0.2           # share of sit / lie performances that start standing by the seat (0.35-0.6 m from it)
 

@@ -234,8 +234,8 @@ def main(argv=None) -> int:
         para = (f"The interaction model follows a moved target pose (`target_follow_slope` "
                 f"{g['target_follow_slope']:.2f}; 1 would follow it fully{_by_start(g)}), but its samples end "
                 f"{g['target_err_cm']:.1f} cm from the target on average, against "
-                + (f"{v['test_interactions']['final_frame_err_cm']:.1f} cm" if v and v.get("test_interactions") else "about 3.8 cm")
-                + f" for the auto-encoder's own reconstructions of the sit / lie clips, and {g['contact_002']:.0%} of them end within 2 cm of their object"
+                + (f"{v['test_interactions']['final_frame_err_cm']:.1f} cm for " if v and v.get("test_interactions") else "")
+                + f"the auto-encoder's own reconstructions of the sit / lie clips, and {g['contact_002']:.0%} of them end within 2 cm of their object"
                 + (f" ({g1['contact_002']:.0%} with seed 1)" if g1 else "") + ". The locomotion "
                 f"model follows its goal (`goal_follow_slope` {g['goal_follow_slope']:.2f}) and its path "
                 f"({g['path_err_cm']:.1f} cm).")

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import torch
 
-from data_synth.actions import ACTIONS
+from data_synth.actions import ACTIONS, CONTACT_ACTIONS
 from data_synth.frames import clip_to_world
 from data_synth.stats import body_surface_from_motion
 
@@ -22,7 +22,7 @@ from .pose_prior import fd_static
 from .sampling import sample
 from .train_gpt import clips_of, encode_split
 
-INTERACTIONS = (ACTIONS.index("sit"), ACTIONS.index("lie"))
+INTERACTIONS = tuple(ACTIONS.index(a) for a in CONTACT_ACTIONS)
 
 
 @torch.no_grad()
@@ -61,7 +61,7 @@ def reconstruction_at_interactions(vq: MotionVQ, ds, split: str = "test") -> dic
     object (``contact_002``, per action too). Every generated interaction is decoded by this auto-encoder, so
     these are the ceiling under the GPTs' target error and contact. Empty when the split has no such clip."""
     data = ds.splits[split]
-    ids = clips_of(data, ("sit", "lie")).nonzero().flatten()
+    ids = clips_of(data, CONTACT_ACTIONS).nonzero().flatten()
     if len(ids) == 0:
         return {}
     idx = encode_split(vq, {k: v[ids] for k, v in data.items()})
@@ -71,7 +71,7 @@ def reconstruction_at_interactions(vq: MotionVQ, ds, split: str = "test") -> dic
     acts = data["action"][ids]
     out = dict(clips=len(ids), final_frame_err_cm=round(100 * float(final.mean()), 3),
                contact_002=round(sum(contact) / len(contact), 4))
-    for a in ("sit", "lie"):
+    for a in CONTACT_ACTIONS:
         sel = (acts == ACTIONS.index(a)).nonzero().flatten().tolist()
         if sel:
             out[f"contact_002_{a}"] = round(sum(contact[i] for i in sel) / len(sel), 4)

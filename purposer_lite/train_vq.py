@@ -48,11 +48,11 @@ class VQTrainConfig:
 def clip_weights(split: dict, interaction_weight: float) -> torch.Tensor | None:
     """Sampling weights of a split's clips (``interaction_weight`` for sit / lie, 1 for the others), or None
     when all are equal (a split without ``action``, or weight 1): then batches are drawn uniformly."""
-    from data_synth.actions import ACTIONS
+    from data_synth.actions import ACTIONS, CONTACT_ACTIONS
 
     if interaction_weight == 1 or "action" not in split:
         return None
-    inter = torch.isin(split["action"], torch.tensor([ACTIONS.index("sit"), ACTIONS.index("lie")]))
+    inter = torch.isin(split["action"], torch.tensor([ACTIONS.index(a) for a in CONTACT_ACTIONS]))
     if not inter.any() or inter.all():
         return None
     return torch.where(inter, float(interaction_weight), 1.0)
