@@ -206,7 +206,7 @@ def bench_sample(args) -> dict:
 
     def run(cache):
         t0 = time.perf_counter()
-        idx = sample(gpt, cond, k=args.k, observed=first, use_cache=cache, seed=0)
+        idx = sample(gpt, cond, k=args.k, observed=first, use_cache=cache, seed=0, vq=vq)
         root, rot = vq.decode(idx)
         assert root.shape == (args.k, frames, 3)
         return time.perf_counter() - t0

@@ -19,7 +19,7 @@ from .features import motion_joints
 from .generate import move_target
 from .gpt import PurposerGPT
 from .pose_prior import fd_static
-from .sampling import sample
+from .sampling import odometry_displacements, sample
 from .train_gpt import clips_of, encode_split
 
 INTERACTIONS = tuple(ACTIONS.index(a) for a in CONTACT_ACTIONS)
@@ -166,13 +166,15 @@ def evaluate_gpt(gpt: PurposerGPT, vq: MotionVQ, ds, split: str = "test", first_
     nll = []
     for s in range(0, len(idx), 256):
         sl = slice(s, s + 256)
-        nll.append(float(gpt.nll(idx[sl].to(dev), cond.index(sl).to(dev), skip=1 if first_pose else 0)) * len(idx[sl]))
+        disp = odometry_displacements(gpt, vq, idx[sl])
+        nll.append(float(gpt.nll(idx[sl].to(dev), cond.index(sl).to(dev), skip=1 if first_pose else 0,
+                                 displacement=None if disp is None else disp.to(dev))) * len(idx[sl]))
     out = dict(nll=sum(nll) / len(idx))
     observed = idx[:, :1] if first_pose else None
     torch.manual_seed(seed)
     smp = torch.cat([sample(gpt, cond.index(slice(s, s + 256)), k=1, seed=seed + s,
                             observed=None if observed is None else observed[s:s + 256],
-                            temperature=temperature, top_k=top_k).cpu() for s in range(0, len(idx), 256)])
+                            temperature=temperature, top_k=top_k, vq=vq).cpu() for s in range(0, len(idx), 256)])
     root, rot6d = decode(vq, smp)
     recon = decode(vq, idx)[1] if prior is not None else None
     out.update(motion_metrics(ds, split, data, root, rot6d, cond.path, prior, recon))
@@ -180,7 +182,7 @@ def evaluate_gpt(gpt: PurposerGPT, vq: MotionVQ, ds, split: str = "test", first_
     apd_cases = min(apd_cases, len(idx))
     cases = torch.linspace(0, len(idx) - 1, apd_cases).round().long()
     many = sample(gpt, cond.index(cases), k=apd_k, seed=seed + 1, observed=None if observed is None else observed[cases],
-                  temperature=temperature, top_k=top_k).cpu()
+                  temperature=temperature, top_k=top_k, vq=vq).cpu()
     r, q = decode(vq, many)
     out.update(diversity(r, q, apd_cases, apd_k))
     out["samples"] = len(idx)
@@ -235,7 +237,7 @@ def condition_following(gpt: PurposerGPT, vq: MotionVQ, ds, split: str = "test",
             if not pose:
                 c.path = cond.path + sign * d * ramp[None, :, None]
             smp = torch.cat([sample(gpt, c.index(slice(s, s + 256)), k=k, seed=seed + s,
-                                    observed=idx[s:s + 256, :1] if first_pose else None).cpu()
+                                    observed=idx[s:s + 256, :1] if first_pose else None, vq=vq).cpu()
                              for s in range(0, len(clips), 256)])
             root, _ = decode(vq, smp)
             ends.append(root[:, -1, :2].view(len(clips), k, 2).mean(1))              # (B, 2)

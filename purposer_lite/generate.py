@@ -19,7 +19,7 @@ from .sampling import sample
 def generate(gpt: PurposerGPT, vq: MotionVQ, cond: Conditions, k: int = 1, observed=None, seed: int | None = 0,
              temperature: float = 1.0, top_k=None):
     """Sample ``k`` motions per condition and decode them: ``root (B k, T, 3)``, ``rot6d (B k, T, J, 6)``."""
-    idx = sample(gpt, cond, k=k, observed=observed, seed=seed, temperature=temperature, top_k=top_k)
+    idx = sample(gpt, cond, k=k, observed=observed, seed=seed, temperature=temperature, top_k=top_k, vq=vq)
     root, rot6d = vq.decode(idx)
     return root.cpu(), rot6d.cpu()
 

@@ -39,11 +39,19 @@ beyond a 3-layer GPT trained on 2,500 clips (without it, the interaction model's
 enter saturated, ``tanh(10 d)`` (and ``tanh(30 d)`` for the path), through a small MLP: the last few
 centimetres decide where a body sits, and a linear map of metres weighs them by their size (tiny
 preset, interaction model, seed 0: the samples' end moved 0.81 cm per cm of target with a linear
-map, 0.84 with these). In sampling ``p_t`` is the table's estimate from the sampled tokens. In
-training it is the same estimate (``odometry_train="tokens"``, the locomotion model) or where the
-data's body really was (``"data"``, ``step_displacements``, the interaction model): then the
-model learns that the offsets it reads are exact and steers by them rather than discounting them as
-noise (0.84 -> 0.88 cm per cm, see there). Not for the locomotion model: its path gives an offset at
+map, 0.84 with these). In sampling ``p_t`` is the table's estimate from the sampled tokens
+(``odometry_sample="tokens"``) or, for the interaction model (``"decoder"``, ``sampling.decoded_position``),
+the auto-encoder's decoding of the tokens sampled so far, read at the end of step t-2, plus the table's
+step t-1 (the decoder has seen no step after t-1 yet, and those still move its last frames). On the tiny
+preset's test sit / lie clips that reading lies 0.2-0.8 cm from the whole sequence's decoding where the
+table drifts 0.8-2.4 cm, and the interaction model's samples end 5.5 cm from their target pose instead of
+6.0 (GPT sampling seeds 0-2, the same weights). In training it is the same estimate
+(``odometry_train="tokens"``, the locomotion model) or where the data's body really was (``"data"``,
+``step_displacements``, the interaction model): then the model learns that the offsets it reads are
+exact and steers by them rather than discounting them as noise (0.84 -> 0.88 cm per cm, see there).
+Training on the decoding of the data's own tokens instead, so that training reads what sampling reads,
+was worse (6.3-6.8 cm against 5.5-5.7 from the target pose, seeds 0-2): that decoding carries the
+auto-encoder's 2.4 cm of error, and the offset to the target it gives never reaches zero. Not for the locomotion model: its path gives an offset at
 every step, which it learns to copy, and the table's 3 cm of drift at test time then costs it 0.8 nats
 of likelihood (1.04 -> 1.86) for a path error it already keeps under 2 cm. It is causal in the tokens:
 ``p_t`` reads steps before t only.
@@ -70,7 +78,8 @@ ODO_GAINS = (10.0, 10.0, 30.0)   # 1/m: tanh(10 d) for the target's offsets, tan
 
 MODES = {"scene": ("none", "prompt", "feature"), "action": ("none", "prompt", "feature"),
          "path": ("none", "feature", "stream"), "target": ("none", "pose", "xy"),
-         "target_via": ("prompt", "feature", "stream"), "odometry_train": ("tokens", "data")}
+         "target_via": ("prompt", "feature", "stream"), "odometry_train": ("tokens", "data"),
+         "odometry_sample": ("tokens", "decoder")}
 
 
 @dataclass(frozen=True)
@@ -91,6 +100,7 @@ class GPTConfig:
     target_code: bool = False   # also give the target pose as its stage-1 indices (our addition)
     odometry: bool = False      # tell each step where the past tokens have taken the body (our addition)
     odometry_train: str = "tokens"   # what it reads in training: the tokens' estimate (as in sampling) | the data's
+    odometry_sample: str = "tokens"  # what it reads in sampling: the tokens' estimate | the auto-encoder's decoding
     train_actions: tuple = ()   # the actions whose clips it is trained on (empty: every clip)
     late_weight: float = 1.0    # training loss weight of the last step against the first's 1, ramped (``step_weights``)
 
@@ -111,8 +121,9 @@ class GPTConfig:
         if not (isinstance(self.late_weight, (int, float)) and not isinstance(self.late_weight, bool)
                 and 1.0 <= self.late_weight < float("inf")):
             raise ValueError(f"GPTConfig.late_weight must be a finite number >= 1, got {self.late_weight!r}")
-        if self.odometry_train == "data" and not self.odometry:
-            raise ValueError("GPTConfig.odometry_train='data' needs odometry=True (it says what the odometry reads)")
+        for k, v in (("odometry_train", "data"), ("odometry_sample", "decoder")):
+            if getattr(self, k) == v and not self.odometry:
+                raise ValueError(f"GPTConfig.{k}={v!r} needs odometry=True (it says what the odometry reads)")
         if self.target_code and self.target != "pose":
             raise ValueError(f"GPTConfig.target_code needs target='pose', got target={self.target!r}")
         if self.n_embd % self.n_head:
@@ -150,7 +161,8 @@ class GPTConfig:
     def interaction(cls, **kw):
         """Row 8: future stream, scene prompt, target pose, no path (plus action and first pose),
         with the target pose also given as indices (``target_code``, our addition: Table 1 row 9) and odometry,
-        trained on where the data's body really went (``odometry_train="data"``, see the module docstring).
+        trained on where the data's body really went (``odometry_train="data"``) and sampled reading where the
+        auto-encoder's decoding of the steps so far puts it (``odometry_sample="decoder"``, see the module docstring).
         (Its overfitting is held back by ``GPTTrainConfig.corrupt``, not dropout, whose masks cost 10 % of
         a CPU training step.)
 
@@ -164,7 +176,8 @@ class GPTConfig:
         auto-encoder's reconstructions 0.083 -> 0.108 (the poses of the way there are a little less like the
         data's). Table 1's row 9 keeps the conditioning and trains like the other rows."""
         return cls(**{**dict(scene="prompt", action="prompt", target="pose", target_via="stream", target_code=True,
-                             odometry=True, odometry_train="data", train_actions=("sit", "lie", "stand_up"),
+                             odometry=True, odometry_train="data", odometry_sample="decoder",
+                             train_actions=("sit", "lie", "stand_up"),
                              late_weight=25.0), **kw})
 
 
@@ -440,8 +453,10 @@ class PurposerGPT(nn.Module):
         return (ce * w[..., None]).sum() / (w.sum() * idx.shape[-1]).clamp_min(1)
 
     # --- one step at a time, with a KV cache ----------------------------------------------------
-    def prefill(self, cond: Conditions, batch: int, steps: int, device, observed=None):
-        """Start incremental decoding. Returns ``state`` and the logits for the first free step."""
+    def prefill(self, cond: Conditions, batch: int, steps: int, device, observed=None, displacement=None):
+        """Start incremental decoding. Returns ``state`` and the logits for the first free step.
+        ``displacement (B, t0, 2)``: how far each observed step moved the body, for the odometry (default:
+        the table's estimate from ``observed``)."""
         prompts, add, g0 = self.context(cond, steps, batch, device)
         gs = self.stream_features(g0) if g0 is not None else None
         P = prompts.shape[1]
@@ -453,7 +468,11 @@ class PurposerGPT(nn.Module):
             steer = self.steer(cond, steps, batch, device)
             track = torch.zeros(batch, n_obs + 1, 2, device=device)
             if n_obs:
-                track[:, 1:] = self.step_displacement(observed).cumsum(1)
+                if displacement is None:
+                    displacement = self.step_displacement(observed)
+                elif displacement.shape != (batch, n_obs, 2):
+                    raise ValueError(f"displacement must be ({batch}, {n_obs}, 2), got {tuple(displacement.shape)}")
+                track[:, 1:] = displacement.to(device).cumsum(1)
             inp = inp + self.odometry_features(track, steer)
             pos = track[:, -1]
         x = torch.cat([prompts, inp], 1) + self.pos.weight[: P + n_obs + 1][None]
@@ -466,12 +485,14 @@ class PurposerGPT(nn.Module):
                      steer=steer)
         return state, self._logits(x[:, -1:])
 
-    def step(self, state, idx_t):
-        """Feed the indices ``(B, G)`` chosen for step ``state['t']``; get logits for the next step."""
+    def step(self, state, idx_t, pos=None):
+        """Feed the indices ``(B, G)`` chosen for step ``state['t']``; get logits for the next step.
+        ``pos (B, 2)``: where the body is after that step, for the odometry (default: the table's estimate,
+        the position so far plus the step's displacement)."""
         t = state["t"] + 1
         x = self.embed_tokens(idx_t[:, None]) + state["add"][:, t: t + 1] + self.pos.weight[state["P"] + t][None, None]
         if self.cfg.odometry:
-            state["pos"] = state["pos"] + self.step_displacement(idx_t[:, None])[:, 0]
+            state["pos"] = state["pos"] + self.step_displacement(idx_t[:, None])[:, 0] if pos is None else pos
             x = x + self.odometry_features(state["pos"][:, None], state["steer"], t0=t)
         for l, blk in enumerate(self.blocks):
             x = blk(x, state["caches"][l])

@@ -189,7 +189,7 @@ class Planner:
             cond = with_target_codes(cond, self.vq, tr, tq)
         k = self.cfg.candidates
         idx = sample(model, cond, k=k, observed=observed, seed=int(self.rng.integers(2**31)),
-                     temperature=self.cfg.temperature)
+                     temperature=self.cfg.temperature, vq=self.vq)
         r, q = (x.cpu() for x in self.vq.decode(idx))
         r = meet(r, obs_r[-1], self.f - 1, self.cfg.seam_fade)
         if target is not None:

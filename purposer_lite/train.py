@@ -60,7 +60,10 @@ def run(a) -> dict:
             test_idx = encode_split(vq, ds.test)
             from .conditioning import conditions_from_split
             cond = conditions_from_split(ds.test, test_idx.shape[1], vq=vq if model.cfg.target_code else None)
-            test = dict(nll=round(float(model.nll(test_idx.to(device), cond.to(device))), 4))
+            from .sampling import odometry_displacements
+            disp = odometry_displacements(model, vq, test_idx)
+            test = dict(nll=round(float(model.nll(test_idx.to(device), cond.to(device),
+                                                  displacement=None if disp is None else disp.to(device))), 4))
     else:
         from .targets import TargetConfig, pretrained_targets, target_training_set
 

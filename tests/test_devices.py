@@ -29,8 +29,8 @@ def test_encode_sample_decode_on_device(device, debug_dataset):
                       target_mask=torch.zeros(2, idx.shape[1], dtype=torch.bool))
     cond.target_mask[:, -1] = True
     cond = with_target_codes(cond, vq, d["root"][:2, -1], d["rot6d"][:2, -1])      # CPU poses, model on `device`
-    out = sample(gpt, cond, k=2, observed=idx[:, :1].cpu(), seed=0)
+    out = sample(gpt, cond, k=2, observed=idx[:, :1].cpu(), seed=0, vq=vq)
     assert out.shape == (4, idx.shape[1], 2) and out.device.type == device
-    assert torch.equal(out.cpu(), sample(gpt, cond, k=2, observed=idx[:, :1].cpu(), seed=0).cpu())   # by seed
+    assert torch.equal(out.cpu(), sample(gpt, cond, k=2, observed=idx[:, :1].cpu(), seed=0, vq=vq).cpu())   # by seed
     r, q = generate(gpt, vq, cond, k=1, observed=idx[:, :1].cpu(), seed=0)
     assert r.device.type == "cpu" and r.shape == (2, d["root"].shape[1], 3)

@@ -501,3 +501,80 @@ def test_table1_rows_9_and_10_are_our_models_conditioning_trained_like_every_row
         assert row.train_actions == () and row.late_weight == 1.0
         assert row == replace(ours, train_actions=(), late_weight=1.0)
     assert GPTConfig.interaction().train_actions and GPTConfig.locomotion().train_actions
+
+
+def small_vq(seed=0):
+    from purposer_lite.autoencoder import MotionVQ, VQConfig
+
+    torch.manual_seed(seed)
+    return MotionVQ(VQConfig(width=16, blocks=1, groups=3, codes=11, code_dim=2)).eval()
+
+
+def test_decoded_position_reads_the_decoding_one_step_back(monkeypatch):
+    """``odometry_sample="decoder"``: the position after step t is the decoded root at the end of step t-1
+    plus the table's displacement of step t (known answer with a stand-in decoding)."""
+    from purposer_lite.sampling import decoded_displacements, decoded_position
+
+    m, vq = model("interaction"), small_vq()
+    f = vq.cfg.downsample
+    with torch.no_grad():
+        m.odo_table.zero_()
+        m.odo_table[:, 4, 0] = 0.5                       # every book's code 4 moves the body 0.5 m along x
+    frames = lambda idx: torch.arange(idx.shape[1] * f, dtype=torch.float32)                 # noqa: E731
+    monkeypatch.setattr(vq, "decode", lambda idx: (torch.stack([frames(idx) * 0.01, -frames(idx) * 0.02,
+                                                                torch.zeros_like(frames(idx))], -1)
+                                                   .expand(len(idx), -1, -1), None))
+    idx = torch.zeros(2, 5, 3, dtype=torch.long)
+    idx[1, -1, 0] = 4
+    pos = decoded_position(m, vq, idx)                 # t = 4: frame 4 f - 1 of the decoding, + step 4's table
+    end = 4 * f - 1
+    assert torch.allclose(pos, torch.tensor([[0.01 * end, -0.02 * end], [0.01 * end + 0.5, -0.02 * end]]))
+    assert torch.allclose(decoded_position(m, vq, idx[:, :1]), torch.zeros(2, 2))   # step 0: the table alone
+    disp = decoded_displacements(m, vq, idx)
+    assert disp.shape == (2, 5, 2)
+    assert torch.allclose(disp.cumsum(1)[:, -1], pos, atol=1e-6)
+
+
+def test_decoder_odometry_sampling():
+    """A decoder-odometry model (the interaction configuration) needs its auto-encoder to sample; the KV cache
+    changes nothing; its likelihood, read with ``decoded_displacements``, is that of the sampling loop; the
+    decoding steers the steps from the third on (step t reads the decoding up to step t-2)."""
+    from purposer_lite.sampling import decoded_displacements, decoded_position
+
+    m, c, vq = model("interaction"), make_cond(), small_vq()
+    with pytest.raises(ValueError, match="pass the auto-encoder"):
+        sample(m, c, k=2, seed=0)
+    with pytest.raises(ValueError, match="not trained together"):
+        sample(m, c, k=2, seed=0, vq=small_vq().__class__(replace(vq.cfg, codes=12)))
+    a = sample(m, c, k=3, seed=5, vq=vq)
+    assert a.shape == (6, T, 3)
+    assert torch.equal(a, sample(m, c, k=3, seed=5, vq=vq))
+    assert torch.equal(a, sample(m, c, k=3, seed=5, vq=vq, use_cache=False))
+    obs = a[::3, :2]
+    s = sample(m, c, k=3, observed=obs, seed=1, vq=vq)
+    assert torch.equal(s[:, :2], obs.repeat_interleave(3, 0))
+    assert torch.equal(s, sample(m, c, k=3, observed=obs, seed=1, vq=vq, use_cache=False))
+    # teacher forcing with the decoded displacements = step by step with the decoded positions
+    idx = a[:2]
+    c2 = c
+    with torch.no_grad():
+        full = m(idx, c2, displacement=decoded_displacements(m, vq, idx))
+        state, logits = m.prefill(c2, 2, T, "cpu")
+        for t in range(T - 1):
+            logits = m.step(state, idx[:, t], pos=decoded_position(m, vq, idx[:, : t + 1]))
+            assert torch.allclose(logits, full[:, t + 1], atol=1e-5)
+    # another decoding (the root's velocities 1 m a frame further along x): the same first two steps, drawn
+    # before any decoding is read, then other steps
+    other = small_vq()
+    with torch.no_grad():
+        other.normalizer.mean[0] += 1.0
+    b = sample(m, c, k=3, seed=5, vq=other)
+    assert torch.equal(a[:, :2], b[:, :2])
+    assert not torch.equal(a, b)
+    # the other configurations read the table and ignore vq
+    loco = model("locomotion")
+    assert torch.equal(sample(loco, c, k=2, seed=0), sample(loco, c, k=2, seed=0, vq=vq))
+    with pytest.raises(ValueError, match="odometry_sample"):
+        GPTConfig(odometry=True, odometry_sample="table")
+    with pytest.raises(ValueError, match="needs odometry=True"):
+        GPTConfig(odometry_sample="decoder")
