@@ -51,23 +51,52 @@ class VQConfig:
         return asdict(self)
 
 
-class CausalConv(nn.Conv1d):
-    """Conv1d that pads on the left only: output t sees inputs <= t (times the stride)."""
+class TimeConv(nn.Conv1d):
+    """A convolution over time on features laid out ``(B, T, C)``, computed as one matrix product.
 
-    def __init__(self, c_in, c_out, kernel, stride=1, dilation=1):
+    The weights and their initialisation are ``nn.Conv1d``'s (so are checkpoints); the product reads the
+    ``kernel`` taps side by side, ``(B, T, kernel C) @ (kernel C, C_out)``, which a CPU runs at about 1.5
+    times the speed of its convolution kernels at these sizes (``bench vq`` times a training). ``pad``:
+    ``"causal"`` (on the left only: output t sees inputs <= t), ``"same"`` (both sides) or ``"none"``."""
+
+    def __init__(self, c_in, c_out, kernel, stride=1, dilation=1, pad="none"):
         super().__init__(c_in, c_out, kernel, stride=stride, dilation=dilation)
-        self.left = (kernel - 1) * dilation if stride == 1 else 0
+        if stride != 1 and (stride != kernel or pad != "none"):
+            raise ValueError("a strided TimeConv reads disjoint windows: stride == kernel, pad='none'")
+        span = (kernel - 1) * dilation
+        self.pads = {"causal": (span, 0), "same": (span // 2, span - span // 2), "none": (0, 0)}[pad]
 
-    def forward(self, x):                       # (B, C, T)
-        return super().forward(F.pad(x, (self.left, 0)))
+    def forward(self, x):                       # (B, T, C) -> (B, T_out, C_out)
+        k, d = self.kernel_size[0], self.dilation[0]
+        w = self.weight.permute(0, 2, 1).reshape(self.out_channels, k * self.in_channels)   # tap-major columns
+        if k == 1:
+            return F.linear(x, w, self.bias)
+        B, T, C = x.shape
+        if self.stride[0] == k:                 # disjoint windows of k frames: a reshape
+            return F.linear(x[:, : T // k * k].reshape(B, T // k, k * C), w, self.bias)
+        x = F.pad(x, (0, 0) + self.pads)
+        n = x.shape[1] - (k - 1) * d
+        return F.linear(torch.cat([x[:, j * d: j * d + n] for j in range(k)], -1), w, self.bias)
+
+
+class TimeUpsample(nn.ConvTranspose1d):
+    """The transposed convolution with kernel == stride == f on ``(B, T', C)``: each step becomes f frames,
+    as one matrix product (``nn.ConvTranspose1d``'s weights and initialisation)."""
+
+    def __init__(self, c_in, c_out, factor):
+        super().__init__(c_in, c_out, factor, stride=factor)
+
+    def forward(self, x):                       # (B, T', C) -> (B, T' f, C_out)
+        f, B, Tp = self.kernel_size[0], x.shape[0], x.shape[1]
+        w = self.weight.permute(0, 2, 1).reshape(self.in_channels, f * self.out_channels)
+        return (x @ w).reshape(B, Tp * f, self.out_channels) + self.bias
 
 
 class ResBlock(nn.Module):
     def __init__(self, c, dilation, causal: bool):
         super().__init__()
-        conv = (lambda: CausalConv(c, c, 3, dilation=dilation)) if causal else \
-            (lambda: nn.Conv1d(c, c, 3, padding=dilation, dilation=dilation))
-        self.c1, self.c2 = conv(), nn.Conv1d(c, c, 1)
+        self.c1 = TimeConv(c, c, 3, dilation=dilation, pad="causal" if causal else "same")
+        self.c2 = TimeConv(c, c, 1)
 
     def forward(self, x):
         return x + self.c2(F.gelu(self.c1(F.gelu(x))))
@@ -77,33 +106,31 @@ class CausalEncoder(nn.Module):
     def __init__(self, cfg: VQConfig):
         super().__init__()
         C = cfg.width
-        self.inp = nn.Conv1d(FEATURE_DIM, C, 1)
+        self.inp = TimeConv(FEATURE_DIM, C, 1)
         self.pre = nn.Sequential(*[ResBlock(C, 2 ** i, causal=True) for i in range(cfg.blocks)])
         # kernel == stride == f: latent step t reads exactly frames [t f, (t+1) f)
-        self.down = CausalConv(C, C, cfg.downsample, stride=cfg.downsample)
+        self.down = TimeConv(C, C, cfg.downsample, stride=cfg.downsample)
         self.post = nn.Sequential(*[ResBlock(C, 2 ** i, causal=True) for i in range(cfg.blocks)])
-        self.out = nn.Conv1d(C, cfg.groups * cfg.code_dim, 1)
+        self.out = TimeConv(C, cfg.groups * cfg.code_dim, 1)
 
     def forward(self, x):                       # x: (B, T, F) -> (B, T', G*D)
-        h = self.pre(self.inp(x.transpose(1, 2)))
-        h = self.post(self.down(h))
-        return self.out(F.gelu(h)).transpose(1, 2)
+        h = self.post(self.down(self.pre(self.inp(x))))
+        return self.out(F.gelu(h))
 
 
 class Decoder(nn.Module):
     def __init__(self, cfg: VQConfig):
         super().__init__()
         C = cfg.width
-        self.inp = nn.Conv1d(cfg.groups * cfg.code_dim, C, 1)
+        self.inp = TimeConv(cfg.groups * cfg.code_dim, C, 1)
         self.pre = nn.Sequential(*[ResBlock(C, 2 ** i, causal=False) for i in range(cfg.blocks)])
-        self.up = nn.ConvTranspose1d(C, C, cfg.downsample, stride=cfg.downsample)
+        self.up = TimeUpsample(C, C, cfg.downsample)
         self.post = nn.Sequential(*[ResBlock(C, 2 ** i, causal=False) for i in range(cfg.blocks + 1)])
-        self.out = nn.Conv1d(C, FEATURE_DIM, 1)
+        self.out = TimeConv(C, FEATURE_DIM, 1)
 
     def forward(self, z):                       # z: (B, T', G*D) -> (B, T, F)
-        h = self.pre(self.inp(z.transpose(1, 2)))
-        h = self.post(self.up(h))
-        return self.out(F.gelu(h)).transpose(1, 2)
+        h = self.post(self.up(self.pre(self.inp(z))))
+        return self.out(F.gelu(h))
 
 
 class MotionVQ(nn.Module):

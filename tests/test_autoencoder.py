@@ -58,6 +58,30 @@ def test_encoder_is_causal(debug_dataset):
         assert not torch.equal(z2[:, k:], z[:, k:])   # ...while later steps do see the change
 
 
+@pytest.mark.parametrize("kernel,dilation,pad,stride", [(3, 1, "causal", 1), (3, 2, "causal", 1), (3, 1, "same", 1),
+                                                     (3, 4, "same", 1), (1, 1, "none", 1), (2, 1, "none", 2),
+                                                     (4, 1, "none", 4)])
+def test_time_convolutions_equal_torch_convolutions(kernel, dilation, pad, stride):
+    """The auto-encoder's matrix-product convolutions on (B, T, C) compute torch's convolutions on (B, C, T)
+    with the same weights: causal (left) padding, 'same' padding, strided windows, the upsampling."""
+    import torch.nn.functional as F
+
+    from purposer_lite.autoencoder import TimeConv, TimeUpsample
+
+    torch.manual_seed(0)
+    conv = TimeConv(5, 7, kernel, stride=stride, dilation=dilation, pad=pad)
+    x = torch.randn(2, 12, 5)
+    left, right = {"causal": ((kernel - 1) * dilation, 0), "same": (dilation, dilation), "none": (0, 0)}[pad]
+    want = F.conv1d(F.pad(x.transpose(1, 2), (left, right)), conv.weight, conv.bias, stride=stride, dilation=dilation)
+    with torch.no_grad():
+        assert torch.allclose(conv(x), want.transpose(1, 2), atol=1e-5)
+        up = TimeUpsample(5, 7, stride)
+        want = F.conv_transpose1d(x.transpose(1, 2), up.weight, up.bias, stride=stride)
+        assert torch.allclose(up(x), want.transpose(1, 2), atol=1e-5)
+    with pytest.raises(ValueError, match="stride == kernel"):
+        TimeConv(5, 7, 3, stride=2)
+
+
 def test_quantizer_nearest_straight_through_and_stats():
     torch.manual_seed(0)
     q = ProductQuantizer(groups=3, codes=10, dim=4)
