@@ -30,7 +30,9 @@ def test_a_share_scales_every_default_and_nothing_given(monkeypatch):
 
 def test_each_planner_configuration_has_its_budget(monkeypatch):
     monkeypatch.delenv(BUDGET_ENV, raising=False)
-    assert GPTTrainConfig.locomotion().steps == 1000 and GPTTrainConfig.interaction() == GPTTrainConfig()
+    assert GPTTrainConfig.locomotion().steps == 1000
+    assert GPTTrainConfig.interaction() == GPTTrainConfig(corrupt=0.7, lr=3e-3)      # its own corruption and rate
+    assert GPTTrainConfig.named("interaction", corrupt=0.5).corrupt == 0.5          # an explicit value is kept
     assert GPTTrainConfig.named("locomotion", seed=3) == GPTTrainConfig(steps=1000, seed=3)
     assert GPTTrainConfig.locomotion(steps=7).steps == 7                # an explicit count is kept
     monkeypatch.setenv(BUDGET_ENV, "0.25")
