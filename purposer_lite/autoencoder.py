@@ -55,8 +55,9 @@ class TimeConv(nn.Conv1d):
     """A convolution over time on features laid out ``(B, T, C)``, computed as one matrix product.
 
     The weights and their initialisation are ``nn.Conv1d``'s (so are checkpoints); the product reads the
-    ``kernel`` taps side by side, ``(B, T, kernel C) @ (kernel C, C_out)``, which a CPU runs at about 1.5
-    times the speed of its convolution kernels at these sizes (``bench vq`` times a training). ``pad``:
+    ``kernel`` taps side by side, ``(B, T, kernel C) @ (kernel C, C_out)``. On 2 CPU cores that is faster than
+    torch's convolution kernels at these sizes (a 3-tap layer of 128 channels over 64 frames, forward and
+    backward, batch 32: 8.5 -> 5.6 ms), and a tiny training step goes from 104 to 94 ms. ``pad``:
     ``"causal"`` (on the left only: output t sees inputs <= t), ``"same"`` (both sides) or ``"none"``."""
 
     def __init__(self, c_in, c_out, kernel, stride=1, dilation=1, pad="none"):

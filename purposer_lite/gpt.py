@@ -51,8 +51,9 @@ table drifts 0.8-2.4 cm, and the interaction model's samples end 5.5 cm from the
 exact and steers by them rather than discounting them as noise (0.84 -> 0.88 cm per cm, see there).
 Training on the decoding of the data's own tokens instead, so that training reads what sampling reads,
 was worse (6.3-6.8 cm against 5.5-5.7 from the target pose, seeds 0-2): that decoding carries the
-auto-encoder's 2.4 cm of error, and the offset to the target it gives never reaches zero. Not for the locomotion model: its path gives an offset at
-every step, which it learns to copy, and the table's 3 cm of drift at test time then costs it 0.8 nats
+auto-encoder's 2.4 cm of error, and the offset to the target it gives never reaches zero. Not for the
+locomotion model: its path gives an offset at every step, which it learns to copy, and the table's 3 cm
+of drift at test time then costs it 0.8 nats
 of likelihood (1.04 -> 1.86) for a path error it already keeps under 2 cm. It is causal in the tokens:
 ``p_t`` reads steps before t only.
 """

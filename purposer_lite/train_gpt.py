@@ -48,7 +48,11 @@ class GPTTrainConfig:
         4.40 cm, 0.954 / 0.904; 0.85 4.31 / 4.31 cm, 0.929 / 0.914; 0.7 with lr 3e-3 4.04 / 4.16 cm, 0.959 /
         0.924 (lr 3e-3 alone 5.05 / 5.07, 2400 steps 5.38 / 5.23). The price is smoothness and likelihood: foot
         skating 0.83 -> 0.95 m/s on these clips (0.85: 1.10), jerk 0.049 -> 0.054, NLL of the clean test indices
-        1.45 -> 1.83 nats (a model taught to doubt its past gives the true next index less mass)."""
+        1.45 -> 1.83 nats (a model taught to doubt its past gives the true next index less mass). These were
+        measured on 931f902's auto-encoder. On eee2ce4's (the same config, float round-off
+        apart) ``bench gpt`` seed 0 gives 4.33 cm and contact 0.878 (0.868-0.883 at sampling seeds 0-3); the old
+        training, 5.45 cm and 0.888; corrupt 0.6 with lr 3e-3, 4.95 cm and 0.883. Contact moves by about 0.05
+        from one auto-encoder or training to the next."""
         return cls(**{"corrupt": 0.7, "lr": 3e-3, **kw})
 
     @classmethod
