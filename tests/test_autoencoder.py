@@ -1,4 +1,5 @@
 import math
+from dataclasses import replace
 
 import pytest
 import torch
@@ -58,21 +59,25 @@ def test_encoder_is_causal(debug_dataset):
         assert not torch.equal(z2[:, k:], z[:, k:])   # ...while later steps do see the change
 
 
+@pytest.mark.parametrize("edge", ["zeros", "replicate"])
 @pytest.mark.parametrize("kernel,dilation,pad,stride", [(3, 1, "causal", 1), (3, 2, "causal", 1), (3, 1, "same", 1),
                                                      (3, 4, "same", 1), (1, 1, "none", 1), (2, 1, "none", 2),
                                                      (4, 1, "none", 4)])
-def test_time_convolutions_equal_torch_convolutions(kernel, dilation, pad, stride):
+def test_time_convolutions_equal_torch_convolutions(kernel, dilation, pad, stride, edge):
     """The auto-encoder's matrix-product convolutions on (B, T, C) compute torch's convolutions on (B, C, T)
-    with the same weights: causal (left) padding, 'same' padding, strided windows, the upsampling."""
+    with the same weights: causal (left) padding, 'same' padding, with zeros or the edge frames, strided
+    windows, the upsampling."""
     import torch.nn.functional as F
 
     from purposer_lite.autoencoder import TimeConv, TimeUpsample
 
     torch.manual_seed(0)
-    conv = TimeConv(5, 7, kernel, stride=stride, dilation=dilation, pad=pad)
+    conv = TimeConv(5, 7, kernel, stride=stride, dilation=dilation, pad=pad, edge=edge)
     x = torch.randn(2, 12, 5)
     left, right = {"causal": ((kernel - 1) * dilation, 0), "same": (dilation, dilation), "none": (0, 0)}[pad]
-    want = F.conv1d(F.pad(x.transpose(1, 2), (left, right)), conv.weight, conv.bias, stride=stride, dilation=dilation)
+    mode = {"zeros": "constant", "replicate": "replicate"}[edge]
+    want = F.conv1d(F.pad(x.transpose(1, 2), (left, right), mode=mode), conv.weight, conv.bias, stride=stride,
+                    dilation=dilation)
     with torch.no_grad():
         assert torch.allclose(conv(x), want.transpose(1, 2), atol=1e-5)
         up = TimeUpsample(5, 7, stride)
@@ -80,6 +85,27 @@ def test_time_convolutions_equal_torch_convolutions(kernel, dilation, pad, strid
         assert torch.allclose(up(x), want.transpose(1, 2), atol=1e-5)
     with pytest.raises(ValueError, match="stride == kernel"):
         TimeConv(5, 7, 3, stride=2)
+    with pytest.raises(ValueError, match="edge must be one of replicate, zeros"):
+        TimeConv(5, 7, 3, pad="same", edge="reflect")
+
+
+def test_replicated_edges_keep_a_still_clip_still():
+    """A clip that holds one pose to its last frame (a sit or lie clip's end) reads, beyond its ends, that same
+    pose: every frame of a still input comes out alike, where zero padding makes the end frames differ."""
+    from purposer_lite.autoencoder import ResBlock
+
+    torch.manual_seed(0)
+    x = torch.randn(1, 1, 16).expand(2, 24, 16)
+    with torch.no_grad():
+        for causal in (False, True):
+            out = ResBlock(16, 2, causal=causal, edge="replicate")(x)
+            assert torch.allclose(out, out[:, :1].expand_as(out), atol=1e-6)
+            zeros = ResBlock(16, 2, causal=causal, edge="zeros")
+            zeros.load_state_dict(ResBlock(16, 2, causal=causal, edge="replicate").state_dict())
+            out0 = zeros(x)
+            assert (out0 - out0[:, 10:11]).abs().amax() > 1e-3
+    with pytest.raises(ValueError, match="VQConfig.edge must be one of"):
+        VQConfig(edge="wrap")
 
 
 def test_quantizer_nearest_straight_through_and_stats():
@@ -166,6 +192,14 @@ def test_checkpoint_round_trip_and_mismatch(tmp_path, debug_dataset):
     again = load_vq(path)
     root, rot = motion(debug_dataset)
     assert torch.equal(again.encode(root, rot), m.encode(root, rot))
+    # a checkpoint written before VQConfig.edge existed was trained with zero padding, and decodes so
+    old_cfg = {k: v for k, v in SMALL.to_dict().items() if k != "edge"}
+    old = MotionVQ(replace(SMALL, edge="zeros")).eval()
+    old.load_state_dict(m.state_dict())
+    path_old = save_checkpoint(tmp_path / "vq_old.pt", "vq", old_cfg, old)
+    idx = m.encode(root, rot)
+    assert load_vq(path_old).cfg.edge == "zeros"
+    assert torch.equal(load_vq(path_old).decode_features(idx), old.decode_features(idx))
     with pytest.raises(CheckpointError, match="another config.*groups"):
         load_vq(path, VQConfig())
     save_checkpoint(tmp_path / "gpt.pt", "gpt", {}, m)
