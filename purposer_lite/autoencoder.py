@@ -41,7 +41,8 @@ class VQConfig:
     # what the convolutions read beyond a clip's ends: "replicate" (its first / last frame again) or "zeros".
     # A sit / lie clip ends holding still, and zeros there stand for the mean pose: tiny preset, data version 6,
     # seed 0, the test sit / lie clips rebuilt within 2 cm of their object 0.944 -> 0.995 (lie 0.88 -> 0.99),
-    # their final frames 3.84 -> 3.64 cm from the clips'. Checkpoints from before this field decode with "zeros"
+    # their final frames 3.84 -> 3.64 cm from the clips'; a training step 92.5 -> 93.6 ms (medians of 5 x 30 steps,
+    # alternated). Checkpoints from before this field decode with "zeros"
     edge: str = "replicate"
 
     def __post_init__(self):

@@ -36,7 +36,8 @@ class VQTrainConfig:
     # 0.867 / 0.880 / 0.960), their final frames 4.29 / 3.78 / 3.58 cm from the clips', test MPJPE
     # 2.43 / 2.45 / 2.36 cm; walks' final frames 3.71 / 4.50 / 4.40 cm. What counts is the interaction GPT's
     # samples (bench gpt, GPT seeds 0 and 1): contact 0.909, 0.904 / 0.939, 0.954 / 0.914, 0.929, target error
-    # 6.44, 6.36 / 6.20, 5.56 / 6.34, 5.73 cm: 2 is best there, so 2 it is. 1: every clip alike
+    # 6.44, 6.36 / 6.20, 5.56 / 6.34, 5.73 cm: 2 is best there, so 2 it is. 1: every clip alike. (All with
+    # zero-padded convolutions; with VQConfig.edge="replicate", weight 2 rebuilds 0.995 of them within 2 cm.)
     interaction_weight: float = 2.0
 
     def __post_init__(self):
