@@ -35,8 +35,10 @@ def save_checkpoint(path, kind: str, config: dict, model: torch.nn.Module, meta:
     return atomic_write(path, lambda p: torch.save(blob, p))  # a reader sees the old file or the new one
 
 
-def load_checkpoint(path, kind: str, config: dict | None = None) -> dict:
-    """Read and check a checkpoint. ``config``, if given, must equal the stored one."""
+def load_checkpoint(path, kind: str, config: dict | None = None, defaults: dict | None = None) -> dict:
+    """Read and check a checkpoint. ``config``, if given, must equal the stored one. ``defaults``: the values of
+    config fields that a checkpoint written before they existed was trained with; the stored config gets them
+    before it is compared and returned."""
     path = Path(path)
     if not path.exists():
         raise CheckpointError(f"no checkpoint at {path}")
@@ -50,6 +52,8 @@ def load_checkpoint(path, kind: str, config: dict | None = None) -> dict:
         raise CheckpointError(f"{path} holds a {blob['kind']!r} model, expected {kind!r}")
     if blob.get("format") != FORMAT:
         raise CheckpointError(f"{path} has format {blob.get('format')}, this code reads format {FORMAT}")
+    if defaults:
+        blob["config"] = {**defaults, **blob["config"]}
     if config is not None and dict(blob["config"]) != dict(config):
         diff = {k: (blob["config"].get(k), config.get(k)) for k in set(blob["config"]) | set(config)
                 if blob["config"].get(k) != config.get(k)}

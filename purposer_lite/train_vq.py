@@ -181,10 +181,10 @@ def finetune_vq(model: MotionVQ, split: dict, steps: int | None = None, lr: floa
 
 def load_vq(path, config: VQConfig | None = None) -> MotionVQ:
     """Rebuild an auto-encoder from its checkpoint alone (or check it against ``config``)."""
-    blob = load_checkpoint(path, "vq", None if config is None else config.to_dict())
+    # a checkpoint from before VQConfig.edge was trained with zero padding
+    blob = load_checkpoint(path, "vq", None if config is None else config.to_dict(), defaults={"edge": "zeros"})
     try:
-        # a checkpoint from before VQConfig.edge was trained with zero padding
-        cfg = VQConfig(**{"edge": "zeros", **blob["config"]})
+        cfg = VQConfig(**blob["config"])
     except TypeError as e:
         raise CheckpointError(f"{path} has an unknown vq config: {e}") from None
     return load_state(MotionVQ(cfg), blob, path)

@@ -200,6 +200,9 @@ def test_checkpoint_round_trip_and_mismatch(tmp_path, debug_dataset):
     idx = m.encode(root, rot)
     assert load_vq(path_old).cfg.edge == "zeros"
     assert torch.equal(load_vq(path_old).decode_features(idx), old.decode_features(idx))
+    assert load_vq(path_old, replace(SMALL, edge="zeros")).cfg.edge == "zeros"      # checked against its config
+    with pytest.raises(CheckpointError, match="another config.*edge"):
+        load_vq(path_old, SMALL)
     with pytest.raises(CheckpointError, match="another config.*groups"):
         load_vq(path, VQConfig())
     save_checkpoint(tmp_path / "gpt.pt", "gpt", {}, m)
