@@ -96,7 +96,7 @@ def bench_mocap(args) -> dict:
     import_s = time.perf_counter() - t0
     rt = retarget_error(motion)
     speeds = SPEEDS if args.speeds is None else args.speeds
-    splits = take_splits(motion, WindowConfig(), seed=args.seed, speeds=speeds)
+    splits = take_splits(motion, WindowConfig(), seed=args.seed, speeds=speeds, mirror=args.mirror)
     own = len(windows(motion.frames, WindowConfig())["train"])     # the take's own train windows come first
     vq, vinfo = pretrained_vq(load_or_build("tiny", progress=not args.json), progress=not args.json, device=args.device)
     every = {k: torch.cat([splits["train"][k][:own], splits["test"][k]]) for k in ("root", "rot6d", "joints")}
@@ -107,7 +107,7 @@ def bench_mocap(args) -> dict:
     after_test = evaluate_vq(tuned, splits["test"])
     after_train = evaluate_vq(tuned, {k: v[:own] for k, v in splits["train"].items()})
     plain = {}
-    if speeds:          # the same fine-tune on the take's own windows only: what the time-scaled copies add
+    if speeds or args.mirror:   # the same fine-tune on the take's own windows only: what the copies add
         alone, _ = finetune_vq(vq, {k: v[:own] for k, v in splits["train"].items()}, steps=args.finetune_steps,
                                seed=args.seed, progress=not args.json)
         plain = dict(mpjpe_cm_finetuned_own_windows_only=round(evaluate_vq(alone, splits["test"])["mpjpe_cm"], 3))
@@ -117,7 +117,8 @@ def bench_mocap(args) -> dict:
                 proportions_err_cm=round(rt["proportions_err_cm"], 3),
                 retarget_per_joint_cm=rt["per_joint_cm"], foot_skate=round(foot_skate(motion.joints[None]), 4),
                 windows=dict(train=own, test=len(splits["test"]["root"]), frames=WindowConfig().frames,
-                             train_time_scaled=len(splits["train"]["root"]) - own, speeds=list(speeds)),
+                             train_copies=len(splits["train"]["root"]) - own, speeds=list(speeds),
+                             mirrored=args.mirror),
                 mpjpe_cm=round(before_all["mpjpe_cm"], 3), mpjpe_cm_test_windows=round(before_test["mpjpe_cm"], 3),
                 mpjpe_cm_finetuned=round(after_test["mpjpe_cm"], 3),
                 mpjpe_cm_finetuned_train_windows=round(after_train["mpjpe_cm"], 3),
@@ -128,7 +129,8 @@ def bench_mocap(args) -> dict:
                               seconds=round(finetune_s, 2),
                               on="the take's train windows (its first 75% of frames)"
                                  + (f" and those of the same frames played at speeds {', '.join(map(str, speeds))}"
-                                    if speeds else ""),
+                                    if speeds else "")
+                                 + (", and the mirror images of all of these" if args.mirror else ""),
                               measured_on="its test windows (the last 25%)"),
                 vq_checkpoint=vinfo["path"], threads=torch.get_num_threads())
 
@@ -319,6 +321,8 @@ def main(argv=None) -> int:
     mp.add_argument("--bvh", required=True, help="a BVH file (e.g. ../shared/mocap/cmu_131_02.bvh)")
     mp.add_argument("--map", default=None, help="joint-name map (default: the built-in map that fits the file)")
     mp.add_argument("--finetune-steps", type=positive_int, default=300, help="fine-tuning steps on the take's train windows")
+    mp.add_argument("--no-mirror", dest="mirror", action="store_false",
+                    help="fine-tune without the mirror images of the train windows")
     mp.add_argument("--speeds", type=speeds_arg, default=None,
                     help="also fine-tune on the take's train part played at these speeds, comma-separated "
                          "(default: purposer_lite.mocap.dataset.SPEEDS; 'none': the take's own windows only)")

@@ -13,7 +13,7 @@ from data_synth.skeleton import JOINT_INDEX, NUM_JOINTS
 from purposer_lite.mocap import (BVHError, RetargetError, export_bvh, import_bvh, read_bvh, retarget_error, to_bvh,
                                  write_bvh)
 from purposer_lite.mocap.bvh import ORDERS, euler_to_matrix, matrix_to_euler
-from purposer_lite.mocap.dataset import WindowConfig, take_splits, time_scaled, windows
+from purposer_lite.mocap.dataset import MIRROR_JOINTS, WindowConfig, mirrored, take_splits, time_scaled, windows
 
 
 @pytest.fixture(scope="module")
@@ -523,8 +523,8 @@ def test_time_scaled_train_windows_never_hold_a_test_frame(clip):
     root = root.clone()
     root[cut:, 2] += 0.5                                            # test frames: the body half a metre up
     m = _motion(root, rot6d)
-    plain = take_splits(m, cfg, speeds=())
-    aug = take_splits(m, cfg, speeds=(0.5, 2.0))
+    plain = take_splits(m, cfg, speeds=(), mirror=False)
+    aug = take_splits(m, cfg, speeds=(0.5, 2.0), mirror=False)
     own = len(windows(m.frames, cfg)["train"])
     assert len(plain["train"]["root"]) == own
     for k in plain["test"]:                                         # test windows: the same whatever the speeds
@@ -547,3 +547,45 @@ def test_bench_mocap_speeds_argument():
     for bad in ("0,1", "-1", "fast", "1,,2", "inf"):
         with pytest.raises(argparse.ArgumentTypeError, match="speeds must be"):
             speeds_arg(bad)
+
+
+def test_mirrored_is_the_mirror_image_and_undoes_itself(clip):
+    root, rot6d, _ = clip
+    m = _motion(root, rot6d)
+    flip = torch.tensor([1.0, -1.0, 1.0])
+    assert MIRROR_JOINTS[JOINT_INDEX["left_wrist"]] == JOINT_INDEX["right_wrist"]
+    assert MIRROR_JOINTS[JOINT_INDEX["spine2"]] == JOINT_INDEX["spine2"]
+    im = mirrored(m)
+    assert im.info["mirrored"] and not m.info.get("mirrored")
+    # forward kinematics of the mirrored rotations is the mirror image of the joints, left and right swapped
+    assert (im.joints - m.joints[:, list(MIRROR_JOINTS)] * flip).norm(dim=-1).max() < 1e-5
+    assert (im.source - m.source[:, list(MIRROR_JOINTS)] * flip).norm(dim=-1).max() < 1e-5
+    assert not torch.allclose(im.joints, m.joints, atol=1e-2)       # the clip is not its own mirror image
+    back = mirrored(im)
+    for k in ("root", "rot6d", "joints", "source"):
+        assert torch.allclose(getattr(back, k), getattr(m, k), atol=1e-5), k
+    assert not back.info["mirrored"]
+
+
+def test_take_splits_add_mirror_images_of_the_train_windows_only(clip):
+    root, rot6d, _ = clip
+    root, rot6d = root.repeat(4, 1), rot6d.repeat(4, 1, 1)          # 256 frames
+    cfg = WindowConfig(stride=16)
+    cut = windows(len(root), cfg)["test"][0]
+    root = root.clone()
+    root[cut:, 2] += 0.5                                            # test frames: the body half a metre up
+    m = _motion(root, rot6d)
+    plain = take_splits(m, cfg, speeds=(2.0,), mirror=False)
+    both = take_splits(m, cfg, speeds=(2.0,))                       # mirror images by default
+    n = len(plain["train"]["root"])
+    assert len(both["train"]["root"]) == 2 * n
+    for k in plain["test"]:
+        assert torch.equal(plain["test"][k], both["test"][k])       # test windows: never mirrored
+        assert torch.equal(plain["train"][k], both["train"][k][:n])  # the originals come first
+    assert both["train"]["root"][..., 2].max() < root[:cut, 2].max() + 1e-4   # no test frame in a mirror image
+    from purposer_lite.features import motion_joints
+    img = both["train"]
+    assert (motion_joints(img["root"], img["rot6d"]) - img["joints"]).norm(dim=-1).max() < 1e-4
+    # a mirror image's wrists trade places: the left wrist's height follows the original's right wrist
+    lw, rw = JOINT_INDEX["left_wrist"], JOINT_INDEX["right_wrist"]
+    assert torch.allclose(img["joints"][n, :, lw, 2], img["joints"][0, :, rw, 2], atol=1e-4)

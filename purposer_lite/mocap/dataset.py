@@ -35,7 +35,7 @@ from data_synth.dataset import (OBJECT_LABELS, SPLITS, DatasetConfig, _sha256, c
 from data_synth.navigation import resample_path
 from data_synth.rotations import matrix_to_rot6d, rot6d_to_matrix
 from data_synth.scene import Scene
-from data_synth.skeleton import ANKLE_HEIGHT, JOINT_INDEX, forward_kinematics
+from data_synth.skeleton import ANKLE_HEIGHT, JOINT_INDEX, JOINT_NAMES, forward_kinematics
 
 from .retarget import FPS, ImportedMotion, import_bvh, resample
 
@@ -149,23 +149,56 @@ def time_scaled(motion: ImportedMotion, speed: float, frames: int | None = None)
     return ImportedMotion(f32(root), f32(matrix_to_rot6d(rot)), f32(joints), f32(t[:, 1:]), info)
 
 
+# our joints' mirror images: left <-> right (the body is left-right symmetric)
+MIRROR_JOINTS = tuple(JOINT_INDEX[n.replace("left_", "@").replace("right_", "left_").replace("@", "right_")]
+                      for n in JOINT_NAMES)
+_FLIP_Y = torch.diag(torch.tensor([1.0, -1.0, 1.0], dtype=torch.float64))
+
+
+def mirrored(motion: ImportedMotion) -> ImportedMotion:
+    """``motion`` in a mirror standing in the x-z plane: every y negated, left and right swapped.
+
+    A local rotation ``R`` becomes ``M R M`` (``M = diag(1, -1, 1)``) on the other side's joint; because
+    our rest offsets are left-right mirror images, forward kinematics of the result is the mirror image of
+    the joints (a test checks 1e-6 m). The source's matched joints (``source``) are mirrored and swapped
+    the same way."""
+    R = _FLIP_Y @ rot6d_to_matrix(motion.rot6d.double())[:, list(MIRROR_JOINTS)] @ _FLIP_Y
+    root = motion.root.double() @ _FLIP_Y
+    joints = forward_kinematics(R, root)[0]
+    f32 = lambda a: a.to(torch.float32).contiguous()
+    return ImportedMotion(f32(root), f32(matrix_to_rot6d(R)), f32(joints), f32(motion.source.double()[:, list(MIRROR_JOINTS)] @ _FLIP_Y),
+                          dict(motion.info, mirrored=not motion.info.get("mirrored", False)))
+
+
 def take_splits(motion: ImportedMotion, cfg: WindowConfig = WindowConfig(), seed: int = 0,
-                speeds=SPEEDS) -> dict:
+                speeds=SPEEDS, mirror: bool = True) -> dict:
     """The take's train and test windows as split tensors (what ``ds.train`` / ``ds.test`` hold).
 
-    ``speeds``: the train split also holds the windows (same length and stride) of the train part
-    played at each of these speeds (:func:`time_scaled`; ``()``: none), after the take's own train
-    windows (``windows(motion.frames, cfg)["train"]`` says how many those are); the test split is the
-    take's own test windows whatever ``speeds`` is.
+    The train split holds, in this order: the take's own train windows
+    (``windows(motion.frames, cfg)["train"]`` says how many); those (same length and stride) of the train
+    part played at each of ``speeds`` (:func:`time_scaled`; ``()``: none); and, with ``mirror``, the
+    :func:`mirrored` images of all of these. The test split is the take's own test windows, never
+    scaled or mirrored.
+
+    Mirror images double what a short take shows: a movement made with the right hand is also seen made
+    with the left. On the CMU take of ``bench mocap`` (data version 7, fine-tune seed 0, 300 steps), the
+    held-out error after a fine-tune went from 4.46 cm to 3.92 cm with them (mirror images of the
+    time-scaled copies included; docs/results/bench_mocap.json has the present figure).
     """
     cfg.validate()
     recs, _ = window_records(motion, 0, cfg, seed)
     cut = windows(motion.frames, cfg)["test"][0]          # the first test frame: the copies end before it
-    for k, v in enumerate(tuple(speeds)):
-        copy = time_scaled(motion, v, cut)
-        starts = range(0, copy.frames - cfg.frames + 1, cfg.stride)
-        recs["train"] += _records(copy, 0, cfg, starts, lambda i, k=k: np.random.default_rng([seed, 0, i, 2 + k]),
-                                  seed)[0]
+    images = [motion] + ([mirrored(motion)] if mirror else [])
+    for m, src in enumerate(images):
+        tag = 2 + 1000 * m                                  # a seed per copy for its windows' crops
+        if m:                                               # the mirror image's own train windows
+            recs["train"] += _records(src, 0, cfg, windows(motion.frames, cfg)["train"],
+                                      lambda i, t=tag: np.random.default_rng([seed, 0, i, t + 999]), seed)[0]
+        for k, v in enumerate(tuple(speeds)):
+            copy = time_scaled(src, v, cut)
+            starts = range(0, copy.frames - cfg.frames + 1, cfg.stride)
+            recs["train"] += _records(copy, 0, cfg, starts,
+                                      lambda i, t=tag + k: np.random.default_rng([seed, 0, i, t]), seed)[0]
     return {s: records_to_tensors(recs[s]) for s in SPLITS}
 
 
