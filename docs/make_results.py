@@ -173,7 +173,7 @@ def main(argv=None) -> int:
                 ("mpjpe_cm_test_windows", "the same, the test windows (cm)"),
                 ("mpjpe_cm_finetuned", f"after {ft['steps']} fine-tuning steps ({ft['seconds']:.0f} s), test windows (cm)"),
                 ("mpjpe_cm_finetuned_train_windows", "after fine-tuning, the train windows (cm)"),
-                ("mpjpe_cm_finetuned_own_windows_only", "the same fine-tune without the time-scaled copies, test windows (cm)")]
+                ("mpjpe_cm_finetuned_own_windows_only", "the same fine-tune on the take's own windows only (no copies), test windows (cm)")]
         out.append("| figure | value |\n|---|---|")
         out += [f"| `{k}`: {label} | {_f(mo.get(k), 4)} |" for k, label in rows if k in mo]
         worst = sorted(mo["retarget_per_joint_cm"].items(), key=lambda kv: -kv[1])[:4]
@@ -184,14 +184,16 @@ def main(argv=None) -> int:
         ftj = mo.get("mpjpe_cm_finetuned_per_joint")
         ftw = (f" (worst: {', '.join(f'{k} {v:.1f} cm' for k, v in sorted(ftj.items(), key=lambda kv: -kv[1])[:3])})"
                if ftj else "")
-        sp = mo["windows"].get("speeds")
-        scaled = (f" The fine-tune also reads {mo['windows']['train_time_scaled']} windows of the same frames played at "
-                  f"speeds {', '.join(map(str, sp))}; without them the test windows end at "
-                  f"{mo['mpjpe_cm_finetuned_own_windows_only']:.1f} cm." if sp and "mpjpe_cm_finetuned_own_windows_only" in mo else "")
-        out.append(f"\nThe retargeting error comes from the two skeletons' proportions, not from the solved rotations "
-                   f"(bones keep the source's direction to {mo['bone_dir_err_deg']:.1f} degrees on average): the source's "
-                   f"torso is short for its legs next to ours, so the upper body carries it "
-                   f"({', '.join(f'{k} {v:.1f} cm' for k, v in worst)}).{prop}. The auto-encoder trained on synthetic motion "
+        sp, mir = mo["windows"].get("speeds"), mo["windows"].get("mirrored")
+        ncopy = mo["windows"].get("train_copies", mo["windows"].get("train_time_scaled"))
+        kinds = ([f"played at speeds {', '.join(map(str, sp))}"] if sp else []) + (["seen in a mirror"] if mir else [])
+        scaled = (f" The fine-tune also reads {ncopy} windows of the same frames {' and '.join(kinds)}"
+                  f"{' (the mirror images of the time-scaled copies too)' if sp and mir else ''}; without them the "
+                  f"test windows end at {mo['mpjpe_cm_finetuned_own_windows_only']:.1f} cm."
+                  if kinds and "mpjpe_cm_finetuned_own_windows_only" in mo else "")
+        out.append(f"\nThe bones keep the source's direction to {mo['bone_dir_err_deg']:.1f} degrees on average; what "
+                   f"moves the joints is the two skeletons' proportions (worst: "
+                   f"{', '.join(f'{k} {v:.1f} cm' for k, v in worst)}).{prop}. The auto-encoder trained on synthetic motion "
                    f"does not reconstruct this take; {ft['steps']} steps on its first 75 % bring the held-out last 25 % to "
                    f"{mo['mpjpe_cm_finetuned']:.1f} cm{ftw}, while the train windows reach "
                    f"{mo['mpjpe_cm_finetuned_train_windows']:.1f} cm: {mo['windows']['train']} windows of one take are little "

@@ -15,7 +15,9 @@ first test window only, and the test windows are never scaled. What they buy dep
 CMU take of ``bench mocap`` (300 steps, fine-tune seeds 0 / 1 / 2), held-out error 4.42 / 4.63 / 4.63 cm
 against 5.15 / 5.06 / 5.12 cm without them, starting from one tiny auto-encoder, but 4.92 / 4.60 / 4.83
 against 4.79 / 4.78 / 4.81 cm from the one of fe522f6 (sit and lie clips drawn twice as often): a gain of
-0.5 cm, then none. ``speeds=()`` turns them off.
+0.5 cm, then none. ``speeds=()`` turns them off. The train split also holds the :func:`mirrored` images of
+all of these windows (``mirror=False`` turns them off): a movement made with one hand or foot is then also seen
+made with the other (figures in :func:`take_splits`).
 """
 from __future__ import annotations
 
@@ -181,9 +183,9 @@ def take_splits(motion: ImportedMotion, cfg: WindowConfig = WindowConfig(), seed
     scaled or mirrored.
 
     Mirror images double what a short take shows: a movement made with the right hand is also seen made
-    with the left. On the CMU take of ``bench mocap`` (data version 7, fine-tune seed 0, 300 steps), the
-    held-out error after a fine-tune went from 4.46 cm to 3.92 cm with them (mirror images of the
-    time-scaled copies included; docs/results/bench_mocap.json has the present figure).
+    with the left. On the CMU take of ``bench mocap`` (300 steps, the default tiny auto-encoder, data
+    version 6), the held-out error after the fine-tune is 4.82 / 4.44 cm with them against 5.58 / 5.23 cm
+    without (``--seed`` 0 / 1; docs/results/bench_mocap.json).
     """
     cfg.validate()
     recs, _ = window_records(motion, 0, cfg, seed)
