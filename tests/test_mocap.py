@@ -515,14 +515,19 @@ def test_time_scaled_plays_the_take_faster_and_slower(clip):
         time_scaled(m, 1.0, frames=1000)
 
 
-def test_time_scaled_train_windows_never_hold_a_test_frame(clip):
+def _take_with_raised_test_frames(clip, cfg):
+    """A 256-frame take whose test frames hold the body half a metre up: ``(motion, root, first test frame)``."""
     root, rot6d, _ = clip
-    root, rot6d = root.repeat(4, 1), rot6d.repeat(4, 1, 1)          # 256 frames
-    cfg = WindowConfig(stride=16)
+    root, rot6d = root.repeat(4, 1), rot6d.repeat(4, 1, 1)
     cut = windows(len(root), cfg)["test"][0]
     root = root.clone()
-    root[cut:, 2] += 0.5                                            # test frames: the body half a metre up
-    m = _motion(root, rot6d)
+    root[cut:, 2] += 0.5
+    return _motion(root, rot6d), root, cut
+
+
+def test_time_scaled_train_windows_never_hold_a_test_frame(clip):
+    cfg = WindowConfig(stride=16)
+    m, root, cut = _take_with_raised_test_frames(clip, cfg)
     plain = take_splits(m, cfg, speeds=(), mirror=False)
     aug = take_splits(m, cfg, speeds=(0.5, 2.0), mirror=False)
     own = len(windows(m.frames, cfg)["train"])
@@ -568,13 +573,8 @@ def test_mirrored_is_the_mirror_image_and_undoes_itself(clip):
 
 
 def test_take_splits_add_mirror_images_of_the_train_windows_only(clip):
-    root, rot6d, _ = clip
-    root, rot6d = root.repeat(4, 1), rot6d.repeat(4, 1, 1)          # 256 frames
     cfg = WindowConfig(stride=16)
-    cut = windows(len(root), cfg)["test"][0]
-    root = root.clone()
-    root[cut:, 2] += 0.5                                            # test frames: the body half a metre up
-    m = _motion(root, rot6d)
+    m, root, cut = _take_with_raised_test_frames(clip, cfg)
     plain = take_splits(m, cfg, speeds=(2.0,), mirror=False)
     both = take_splits(m, cfg, speeds=(2.0,))                       # mirror images by default
     n = len(plain["train"]["root"])

@@ -162,13 +162,14 @@ def mirrored(motion: ImportedMotion) -> ImportedMotion:
 
     A local rotation ``R`` becomes ``M R M`` (``M = diag(1, -1, 1)``) on the other side's joint; because
     our rest offsets are left-right mirror images, forward kinematics of the result is the mirror image of
-    the joints (a test checks 1e-6 m). The source's matched joints (``source``) are mirrored and swapped
+    the joints (a test checks 1e-5 m). The source's matched joints (``source``) are mirrored and swapped
     the same way."""
     R = _FLIP_Y @ rot6d_to_matrix(motion.rot6d.double())[:, list(MIRROR_JOINTS)] @ _FLIP_Y
     root = motion.root.double() @ _FLIP_Y
     joints = forward_kinematics(R, root)[0]
+    source = motion.source.double()[:, list(MIRROR_JOINTS)] @ _FLIP_Y
     f32 = lambda a: a.to(torch.float32).contiguous()
-    return ImportedMotion(f32(root), f32(matrix_to_rot6d(R)), f32(joints), f32(motion.source.double()[:, list(MIRROR_JOINTS)] @ _FLIP_Y),
+    return ImportedMotion(f32(root), f32(matrix_to_rot6d(R)), f32(joints), f32(source),
                           dict(motion.info, mirrored=not motion.info.get("mirrored", False)))
 
 
