@@ -35,9 +35,9 @@ CAPSULES: tuple[Capsule, ...] = (
     _bone("lower_back", "pelvis", "spine1", 0.105),
     _bone("belly", "spine1", "spine2", 0.11),
     _bone("chest", "spine2", "spine3", 0.12),
-    Capsule("upper_chest", "spine3", (0.0, 0.0, 0.02), (0.0, 0.0, 0.16), 0.12),
-    _bone("neck", "neck", "head", 0.05),
-    Capsule("head", "head", (0.02, 0.0, 0.05), (0.02, 0.0, 0.12), 0.095),
+    Capsule("upper_chest", "spine3", (0.0, 0.0, -0.07), (0.0, 0.0, -0.03), 0.11),   # up to the shoulders
+    _bone("neck", "spine3", "neck", 0.05),                                          # up to the skull's base
+    Capsule("head", "neck", (0.03, 0.0, 0.04), (0.03, 0.0, 0.05), 0.085),            # top 4.5 cm above the crown
     _bone("left_thigh", "left_hip", "left_knee", 0.075),
     _bone("right_thigh", "right_hip", "right_knee", 0.075),
     _bone("left_shin", "left_knee", "left_ankle", 0.055),

@@ -15,7 +15,7 @@ from scipy.ndimage import gaussian_filter1d
 
 from .frames import wrap
 from .navigation import resample_path
-from .skeleton import ANKLE_HEIGHT, HIP_DROP, HIP_HALF_WIDTH, LEG_LENGTH, STAND_PELVIS_HEIGHT
+from .skeleton import ANKLE_HEIGHT, HIP_DROP, HIP_FORWARD, HIP_HALF_WIDTH, LEG_LENGTH, STAND_PELVIS_HEIGHT
 
 FPS = 30
 
@@ -199,9 +199,10 @@ def pelvis_from_feet(gait: Gait, style: Style):
     # height: nominal, but never more than both legs can reach (hip above each ankle)
     z_nom = STAND_PELVIS_HEIGHT - style.bob
     lat = np.stack([-np.sin(yaw), np.cos(yaw)], -1)
+    fwd = np.stack([np.cos(yaw), np.sin(yaw)], -1)
     zmax = np.full(len(xy), z_nom)
     for f, side in ((0, 1.0), (1, -1.0)):
-        hip = xy + side * HIP_HALF_WIDTH * lat
+        hip = xy + side * HIP_HALF_WIDTH * lat + HIP_FORWARD * fwd
         dh = np.linalg.norm(hip - gait.ankles[:, f, :2], axis=-1)
         reach = 0.985 * LEG_LENGTH
         zmax = np.minimum(zmax, gait.ankles[:, f, 2] + np.sqrt(np.clip(reach**2 - dh**2, 0.05, None)) + HIP_DROP)

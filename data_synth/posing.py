@@ -114,9 +114,9 @@ def local_rotations(t: PoseTargets) -> tuple[np.ndarray, np.ndarray]:
     pitch, roll, twist = t.spine[:, 0] / 3, t.spine[:, 1] / 3, t.spine[:, 2] / 3
     for j in ("spine1", "spine2", "spine3"):
         L[:, JI[j]] = rz(twist) @ ry(pitch) @ rx(roll)
-    # keep the gaze roughly level: the neck undoes part of the spine pitch
-    L[:, JI["neck"]] = ry(-0.5 * t.spine[:, 0] + 0.5 * t.head_pitch)
-    L[:, JI["head"]] = ry(-0.3 * t.spine[:, 0] + 0.5 * t.head_pitch)
+    # keep the gaze roughly level: the neck joint (the skull's base) undoes most of the spine pitch;
+    # the head joint is the crown, an end, so its rotation stays the identity
+    L[:, JI["neck"]] = ry(-0.8 * t.spine[:, 0] + t.head_pitch)
     for side, s, sign in ((0, "left", 1.0), (1, "right", -1.0)):
         # arms: from the T-pose, down towards the sides, then swung forward/back
         L[:, JI[f"{s}_shoulder"]] = ry(-t.arm_swing[:, side]) @ rx(-sign * t.arm_down[:, side])

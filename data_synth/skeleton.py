@@ -2,8 +2,20 @@
 rest offsets in metres, and one batched forward-kinematics function.
 
 Simplification (said plainly): this is not SMPL. It is an SMPL-*ordered* stick
-figure with hand-set bone lengths of an adult about 1.75 m tall, in our world
-frame (x forward, y left, z up; the rest pose faces +x in a T-pose). The body
+figure with hand-set bone lengths, in our world frame (x forward, y left, z up;
+the rest pose faces +x in a T-pose). Standing, the pelvis joint is 0.98 m above
+the floor, the head joint (the crown) 1.48 m and the top of the body surface
+1.52 m: a short, long-legged adult.
+
+Proportions: the legs are hand-set; the trunk, neck, head, shoulders, arms and
+the hip joints' place are those of the CMU motion-capture skeleton (subject 131
+in ``../shared/mocap``; a second CMU subject has nearly the same lengths),
+scaled so that its legs are as long as ours. Bone directions are kept when a
+BVH is retargeted onto this body and bone lengths become ours
+(``purposer_lite/mocap/retarget.py``), so a body shaped like the capture's
+loses little in the move: the retarget error on that take was 5.6 cm with our
+earlier, taller trunk (shoulders 0.43 m above the pelvis against CMU's 0.31)
+and is about 1.3 cm with this one (``bench mocap``; docs/results). The body
 surface used by the physics metrics is a set of capsules on these bones
 (``body_surface.py``), standing in for the SMPL mesh of the paper.
 """
@@ -52,37 +64,38 @@ def _parents_from_chains() -> tuple[int, ...]:
 PARENTS: tuple[int, ...] = _parents_from_chains()
 
 # Body proportions (metres). Named so that motion code and tests can use them.
-HIP_DROP = 0.08      # hip joints below the pelvis joint
-HIP_HALF_WIDTH = 0.09
+HIP_DROP = 0.093     # hip joints below the pelvis joint
+HIP_HALF_WIDTH = 0.07
+HIP_FORWARD = 0.04   # hip joints ahead of the pelvis joint (CMU's layout)
 THIGH = 0.40         # hip -> knee
 SHIN = 0.41          # knee -> ankle
 ANKLE_HEIGHT = 0.08  # ankle joint above the sole
 FOOT_FORWARD = 0.13  # ankle -> foot (toe base), forward
-UPPER_ARM = 0.27
-FOREARM = 0.25
+UPPER_ARM = 0.24
+FOREARM = 0.19
 LEG_LENGTH = THIGH + SHIN
-STAND_PELVIS_HEIGHT = HIP_DROP + LEG_LENGTH + ANKLE_HEIGHT  # 0.97 m, legs straight
+STAND_PELVIS_HEIGHT = HIP_DROP + LEG_LENGTH + ANKLE_HEIGHT  # 0.983 m, legs straight
 
 # Offset of each joint from its parent in the parent's frame, rest pose (T-pose, facing +x).
 _OFFSETS = {
     "pelvis": (0.0, 0.0, 0.0),
-    "left_hip": (0.0, HIP_HALF_WIDTH, -HIP_DROP),
-    "right_hip": (0.0, -HIP_HALF_WIDTH, -HIP_DROP),
+    "left_hip": (HIP_FORWARD, HIP_HALF_WIDTH, -HIP_DROP),
+    "right_hip": (HIP_FORWARD, -HIP_HALF_WIDTH, -HIP_DROP),
     "spine1": (-0.01, 0.0, 0.11),
     "left_knee": (0.0, 0.0, -THIGH),
     "right_knee": (0.0, 0.0, -THIGH),
-    "spine2": (0.0, 0.0, 0.13),
+    "spine2": (0.0, 0.0, 0.115),
     "left_ankle": (0.0, 0.0, -SHIN),
     "right_ankle": (0.0, 0.0, -SHIN),
-    "spine3": (0.01, 0.0, 0.06),
+    "spine3": (0.01, 0.0, 0.09),      # the base of the neck, at the shoulders' height
     "left_foot": (FOOT_FORWARD, 0.0, -0.05),
     "right_foot": (FOOT_FORWARD, 0.0, -0.05),
-    "neck": (0.0, 0.0, 0.21),
-    "left_collar": (0.0, 0.07, 0.12),
-    "right_collar": (0.0, -0.07, 0.12),
-    "head": (0.02, 0.0, 0.09),
-    "left_shoulder": (0.0, 0.12, 0.01),
-    "right_shoulder": (0.0, -0.12, 0.01),
+    "neck": (0.0, 0.0, 0.09),         # the base of the skull
+    "left_collar": (0.0, 0.07, -0.005),
+    "right_collar": (0.0, -0.07, -0.005),
+    "head": (0.02, 0.0, 0.09),         # the crown
+    "left_shoulder": (0.0, 0.10, -0.005),
+    "right_shoulder": (0.0, -0.10, -0.005),
     "left_elbow": (0.0, UPPER_ARM, 0.0),
     "right_elbow": (0.0, -UPPER_ARM, 0.0),
     "left_wrist": (0.0, FOREARM, 0.0),

@@ -133,7 +133,7 @@ def test_export_is_blender_style_bvh(tmp_path, clip):
     b = read_bvh(tmp_path / "x.bvh")
     # y up: the rest pose's head is above the hips along +y
     rest = b.rest_positions()
-    assert rest[b.names.index("Head"), 1] > 0.5
+    assert rest[b.names.index("Head"), 1] > 0.4
 
 
 def test_units_and_up_axis_do_not_change_the_motion(tmp_path, clip):
