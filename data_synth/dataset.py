@@ -35,7 +35,7 @@ from .furniture import LABELS
 from .navigation import OccupancyGrid
 from .scene import POINT_LABELS, Scene, SceneConfig, generate_scene
 
-DATA_VERSION = 7     # 2: windows of varied performances, cluttered rooms, crops centred on the first frame; 3: file sizes in the manifest; 4: interaction holds at most 18 frames; 5: walks that start facing anywhere; 6: a fifth of sit / lie approaches start standing by the seat; 7: CMU-proportioned trunk, arms and hips
+DATA_VERSION = 7     # 2: windows of varied performances, cluttered rooms, crops centred on the first frame; 3: file sizes in the manifest; 4: interaction holds at most 18 frames; 5: walks that start facing anywhere; 6: a fifth of sit / lie approaches start standing by the seat; 7: CMU-proportioned trunk, arms and hips, lying legs sloping down to the heels
 OBJECT_LABELS: tuple[str, ...] = ("none",) + LABELS
 SPLITS = ("train", "test")
 

@@ -23,6 +23,26 @@ CONTACT_GAP = 0.004     # the body rests this far above a seat or mattress (m)
 _OFF = REST_OFFSETS.double().numpy()
 
 
+def _lying_heel_drop() -> float:
+    """How far (m) a body lying on its back has its ankles below its hip joints, along the body's forward
+    axis, so that the legs slope down onto the mattress and the heels rest level with the back (both in the
+    rest pose's surface). Without it the legs lie in line with the hip joints, which sit 4 cm in front of
+    the pelvis joint, and float some 10 cm above the mattress: only the trunk touches it."""
+    from .body_surface import CAPSULES, SURFACE_CAPSULE
+    from .skeleton import rest_joints
+
+    j = rest_joints().float()
+    pts = surface_points(j, torch.eye(3).expand(len(j), 3, 3))
+    names = [c.name for c in CAPSULES]
+    of = lambda *caps: torch.isin(SURFACE_CAPSULE, torch.tensor([names.index(c) for c in caps]))
+    back = float(pts[of("hips", "lower_back", "belly", "chest", "upper_chest"), 0].min())
+    heel = float(pts[of("left_foot"), 0].min() - j[JI["left_ankle"], 0])       # the heel's back, from the ankle
+    return float(j[JI["left_hip"], 0]) - (back - heel)
+
+
+LIE_HEEL_DROP = _lying_heel_drop()
+
+
 # ---------------------------------------------------------------------------------------------
 # targets for each phase
 
@@ -164,7 +184,8 @@ def lying(scene: Scene, obj, along: float, head: int, rng, depth: float = 0.0, t
         ankles = []
         for s in ("left", "right"):
             hip = pos + R @ _OFF[JI[f"{s}_hip"]]
-            ankles.append(hip + R @ np.array([0, 0, -(THIGH + SHIN) * 0.995]))
+            reach = (THIGH + SHIN) * 0.995
+            ankles.append(hip + R @ np.array([-LIE_HEEL_DROP, 0, -np.sqrt(reach**2 - LIE_HEEL_DROP**2)]))
         t = PoseTargets(
             root_pos=pos[None], root_rot=R[None], ankles=np.array(ankles)[None],
             foot_rot=np.stack([R, R])[None], knee_pole=np.stack([R[:, 0], R[:, 0]])[None],

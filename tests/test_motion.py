@@ -51,6 +51,24 @@ def test_sit_height_and_lie_is_horizontal(scene, grid):
     assert abs(spine_axis[2]) < 0.1 * np.linalg.norm(spine_axis)
 
 
+def test_a_lying_body_rests_on_its_back_and_its_heels(scene, grid):
+    """The legs slope down from the hips (which sit ahead of the pelvis joint) so that the heels rest on the
+    mattress with the back: on the final frame the chest and both feet are within 2 cm of the bed and the
+    shins within 6 cm (legs in line with the hip joints left the feet and shins about 12 cm above it)."""
+    from data_synth.body_surface import CAPSULES, SURFACE_CAPSULE
+
+    names = [c.name for c in CAPSULES]
+    for seed in range(3):
+        lie = generate_clip(scene, grid, "lie", np.random.default_rng([seed, 2]))
+        joints, grot = _posed(lie)
+        d = scene.sdf(surface_points(joints[-1], grot[-1]), [lie.object_id])
+        near = {n: float(d[SURFACE_CAPSULE == names.index(n)].min()) for n in ("chest", "left_foot", "right_foot",
+                                                                               "left_shin", "right_shin")}
+        assert near["chest"] < 0.02 and near["left_foot"] < 0.02 and near["right_foot"] < 0.02, near
+        assert 0.0 < min(near.values()), near                        # resting on it, not through it
+        assert near["left_shin"] < 0.06 and near["right_shin"] < 0.06, near
+
+
 def test_some_sit_clips_start_standing_by_the_seat(scene, grid):
     """Issue 15: sit approaches start 0.3-2.5 m from where the pelvis ends, a fifth of them within 0.6 m
     (the body already standing by the seat, turned any way: it turns and sits), so that the data's
