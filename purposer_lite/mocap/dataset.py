@@ -185,8 +185,10 @@ def take_splits(motion: ImportedMotion, cfg: WindowConfig = WindowConfig(), seed
 
     Mirror images double what a short take shows: a movement made with the right hand is also seen made
     with the left. On the CMU take of ``bench mocap`` (300 steps, the default tiny auto-encoder, data
-    version 6), the held-out error after the fine-tune is 4.82 / 4.44 cm with them against 5.58 / 5.23 cm
-    without (``--seed`` 0 / 1; docs/results/bench_mocap.json).
+    version 6), the held-out error after the fine-tune was 4.82 / 4.44 cm with them against 5.58 / 5.23 cm
+    without (``--seed`` 0 / 1). On data version 7 (our body with CMU proportions) the fine-tune on all of
+    these reaches 4.14 / 3.66 cm, against 4.17 / 4.37 cm on the take's own windows alone (neither copies nor
+    mirror images; docs/results/bench_mocap.json).
     """
     cfg.validate()
     recs, _ = window_records(motion, 0, cfg, seed)
