@@ -26,8 +26,8 @@ _OFF = REST_OFFSETS.double().numpy()
 def _lying_heel_drop() -> float:
     """How far (m) a body lying on its back has its ankles below its hip joints, along the body's forward
     axis, so that the legs slope down onto the mattress and the heels rest level with the back (both in the
-    rest pose's surface). Without it the legs lie in line with the hip joints, which sit 4 cm in front of
-    the pelvis joint, and float some 10 cm above the mattress: only the trunk touches it."""
+    rest pose's surface). Without it the legs lie in line with the hip joints, which sit ``HIP_FORWARD``
+    in front of the pelvis joint, and float some 10 cm above the mattress: only the trunk touches it."""
     from .body_surface import CAPSULES, SURFACE_CAPSULE
     from .skeleton import rest_joints
 
@@ -182,10 +182,9 @@ def lying(scene: Scene, obj, along: float, head: int, rng, depth: float = 0.0, t
     for it in range(6):
         pos = np.array([p[0], p[1], z])
         ankles = []
+        leg = R @ np.array([-LIE_HEEL_DROP, 0, -np.sqrt(((THIGH + SHIN) * 0.995) ** 2 - LIE_HEEL_DROP**2)])
         for s in ("left", "right"):
-            hip = pos + R @ _OFF[JI[f"{s}_hip"]]
-            reach = (THIGH + SHIN) * 0.995
-            ankles.append(hip + R @ np.array([-LIE_HEEL_DROP, 0, -np.sqrt(reach**2 - LIE_HEEL_DROP**2)]))
+            ankles.append(pos + R @ _OFF[JI[f"{s}_hip"]] + leg)
         t = PoseTargets(
             root_pos=pos[None], root_rot=R[None], ankles=np.array(ankles)[None],
             foot_rot=np.stack([R, R])[None], knee_pole=np.stack([R[:, 0], R[:, 0]])[None],

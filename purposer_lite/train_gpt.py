@@ -54,10 +54,10 @@ class GPTTrainConfig:
         training, 5.45 cm and 0.888; corrupt 0.6 with lr 3e-3, 4.95 cm and 0.883. Contact moves by about 0.05
         from one auto-encoder or training to the next. What raised it was the auto-encoder's edges
         (``VQConfig.edge="replicate"``, 223ee49): with this config ``bench gpt`` gives 4.63 / 4.36 cm and contact
-        0.944 / 0.949 at GPT seeds 0 / 1 (data version 6); then the lying body's heels resting on the mattress
-        (data version 7): 4.19 / 4.00 cm and contact 0.970 / 0.965. Tried on the zero-edged auto-encoder and left out (sampling seeds 0-2):
-        the last 8 steps of the past never corrupted, 5.5-5.7 cm and contact 0.87-0.88; lie clips drawn 2-3 times
-        as often, 4.1-4.8 cm and 0.87-0.91."""
+        0.944 / 0.949 at GPT seeds 0 / 1 (data version 6); on data version 7, where a lying body also rests
+        its heels on the mattress, 4.19 / 4.00 cm and contact 0.970 / 0.965. Tried on the zero-edged
+        auto-encoder and left out (sampling seeds 0-2): the last 8 steps of the past never corrupted, 5.5-5.7 cm
+        and contact 0.87-0.88; lie clips drawn 2-3 times as often, 4.1-4.8 cm and 0.87-0.91."""
         return cls(**{"corrupt": 0.7, "lr": 3e-3, **kw})
 
     @classmethod
