@@ -33,6 +33,17 @@ def speeds_arg(text: str) -> tuple:
     return out
 
 
+def decay_arg(text: str) -> float:
+    """``type=`` for ``--finetune-weight-decay``: a number >= 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"weight decay must be a number >= 0, got {text!r}") from None
+    if not 0 <= v < float("inf"):
+        raise argparse.ArgumentTypeError(f"weight decay must be a number >= 0, got {text!r}")
+    return v
+
+
 # the per-segment bounds a long-term motion is held to (issue 16): walk path error and target error, cm
 LONG_BOUNDS_CM = dict(path=10.0, target=8.0)
 
@@ -89,9 +100,10 @@ def bench_mocap(args) -> dict:
     from .metrics import foot_skate
     from .mocap.dataset import SPEEDS, WindowConfig, take_splits, windows
     from .mocap.retarget import import_bvh, retarget_error
-    from .train_vq import evaluate_vq, finetune_vq, pretrained_vq
+    from .train_vq import FINETUNE_WEIGHT_DECAY, evaluate_vq, finetune_vq, pretrained_vq
 
     t0 = time.perf_counter()
+    wd = FINETUNE_WEIGHT_DECAY if args.finetune_weight_decay is None else args.finetune_weight_decay
     motion = import_bvh(args.bvh, joint_map=args.map)
     import_s = time.perf_counter() - t0
     rt = retarget_error(motion)
@@ -102,14 +114,15 @@ def bench_mocap(args) -> dict:
     every = {k: torch.cat([splits["train"][k][:own], splits["test"][k]]) for k in ("root", "rot6d", "joints")}
     before_all, before_test = evaluate_vq(vq, every), evaluate_vq(vq, splits["test"])
     t1 = time.perf_counter()
-    tuned, info = finetune_vq(vq, splits["train"], steps=args.finetune_steps, seed=args.seed, progress=not args.json)
+    tuned, info = finetune_vq(vq, splits["train"], steps=args.finetune_steps, seed=args.seed, progress=not args.json,
+                              weight_decay=wd)
     finetune_s = time.perf_counter() - t1
     after_test = evaluate_vq(tuned, splits["test"])
     after_train = evaluate_vq(tuned, {k: v[:own] for k, v in splits["train"].items()})
     plain = {}
     if speeds or args.mirror:   # the same fine-tune on the take's own windows only: what the copies add
         alone, _ = finetune_vq(vq, {k: v[:own] for k, v in splits["train"].items()}, steps=args.finetune_steps,
-                               seed=args.seed, progress=not args.json)
+                               seed=args.seed, progress=not args.json, weight_decay=wd)
         plain = dict(mpjpe_cm_finetuned_own_windows_only=round(evaluate_vq(alone, splits["test"])["mpjpe_cm"], 3))
     return dict(file=str(args.bvh), joint_map=motion.info["joint_map"], source_fps=motion.info["source_fps"],
                 frames=motion.frames, seconds=motion.info["seconds"], import_seconds=round(import_s, 3),
@@ -125,6 +138,7 @@ def bench_mocap(args) -> dict:
                 **plain,
                 mpjpe_cm_finetuned_per_joint={k: round(v, 2) for k, v in after_test["per_joint_cm"].items()},
                 finetune=dict(steps=info["steps"], batch_size=info["config"]["batch_size"], lr=info["config"]["lr"],
+                              weight_decay=info["weight_decay"],
                               normaliser="refitted to the take" if info["refit_normalizer"] else "kept",
                               seconds=round(finetune_s, 2),
                               on="the take's train windows (its first 75% of frames)"
@@ -321,6 +335,8 @@ def main(argv=None) -> int:
     mp.add_argument("--bvh", required=True, help="a BVH file (e.g. ../shared/mocap/cmu_131_02.bvh)")
     mp.add_argument("--map", default=None, help="joint-name map (default: the built-in map that fits the file)")
     mp.add_argument("--finetune-steps", type=positive_int, default=300, help="fine-tuning steps on the take's train windows")
+    mp.add_argument("--finetune-weight-decay", type=decay_arg, default=None,
+                    help="AdamW weight decay of the fine-tune (default: purposer_lite.train_vq.FINETUNE_WEIGHT_DECAY; 0: none)")
     mp.add_argument("--no-mirror", dest="mirror", action="store_false",
                     help="fine-tune without the mirror images of the train windows")
     mp.add_argument("--speeds", type=speeds_arg, default=None,

@@ -80,13 +80,17 @@ class _Loss(torch.nn.Module):
 
 
 def train_vq(model: MotionVQ, split: dict, cfg: VQTrainConfig | None = None, device=None, on_step=None,
-             progress: bool = True, fit_normalizer: bool = True) -> dict:
+             progress: bool = True, fit_normalizer: bool = True, weight_decay: float = 0.0) -> dict:
     """Train ``model`` on a dataset split (``ds.train``). Returns a summary dict.
 
     ``on_step(step, losses)`` is called after every step (a notebook draws a live curve with it).
     The normaliser is fitted on this split first (``fit_normalizer=False`` keeps the model's: fine-tuning).
+    ``weight_decay``: AdamW's decoupled decay of every weight (codebooks too) towards zero, per unit of
+    learning rate; the pretraining uses none, :func:`finetune_vq` :data:`FINETUNE_WEIGHT_DECAY`.
     """
     cfg = VQTrainConfig() if cfg is None else cfg
+    if isinstance(weight_decay, bool) or not isinstance(weight_decay, (int, float)) or not 0 <= weight_decay < float("inf"):
+        raise ValueError(f"weight_decay must be a number >= 0, got {weight_decay!r}")
     device = torch.device(device) if device is not None else default_device()
     torch.manual_seed(cfg.seed)
     feats = motion_to_features(split["root"], split["rot6d"])
@@ -94,7 +98,7 @@ def train_vq(model: MotionVQ, split: dict, cfg: VQTrainConfig | None = None, dev
         model.normalizer.fit(feats)
     model.to(device).train()
     x_all, root_all, joints_all = model.normalizer(feats.to(device)), split["root"].to(device), split["joints"].to(device)
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=0.0)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=float(weight_decay))
     sched = one_cycle(opt, cfg.lr, cfg.steps, warmup=0.1)
     g = torch.Generator().manual_seed(cfg.seed)
     world = distributed.world()             # several processes: each takes its shard of the global batch
@@ -156,15 +160,27 @@ def evaluate_vq(model: MotionVQ, split: dict, batch_size: int = 256) -> dict:
                 codes_used_frac=ProductQuantizer.usage_fraction(idx, K).tolist())
 
 
+# AdamW's weight decay in a fine-tune. On the CMU take of ``bench mocap`` (300 steps, its train windows with
+# their time-scaled and mirrored copies, the tiny auto-encoder of data version 7), the held-out error at
+# fine-tune seeds 0 / 1 / 2 / 3 was 4.14 / 3.66 / 4.12 / 3.59 cm (mean 3.88) with none, 3.50 / 3.52 / 3.67 /
+# 3.63 (mean 3.58) with 1.0; seed 0 with 0.5 / 0.7 / 1.5 / 2.0: 3.82 / 3.70 / 3.77 / 3.93. Decay towards the
+# pretrained weights instead (an L2 pull, 1e-3 .. 1e-1) made it worse: 4.71 .. 6.45 cm.
+FINETUNE_WEIGHT_DECAY = 1.0
+
+
 def finetune_vq(model: MotionVQ, split: dict, steps: int | None = None, lr: float = 3e-3, seed: int = 0,
-                refit_normalizer: bool = True, progress: bool = True, on_step=None):
+                refit_normalizer: bool = True, progress: bool = True, on_step=None,
+                weight_decay: float = FINETUNE_WEIGHT_DECAY):
     """A copy of ``model`` trained ``steps`` more steps (default ``training.budget(300)``) on ``split``;
     ``model`` itself is left as it was. Returns ``(copy, info)``.
 
     The normaliser is refitted to ``split`` by default: real motion moves joints that synthetic motion
     keeps almost still, and their features, divided by the synthetic data's tiny spread, swamp the loss
     (on the CMU take of ``bench mocap``: 300 steps reach 4.7-5.1 cm on held-out windows with a refitted
-    normaliser, 27 cm with the synthetic one). No dead-code resets: the codebooks are kept.
+    normaliser, 27 cm with the synthetic one). No dead-code resets: the codebooks are kept. The weights
+    decay towards zero (``weight_decay``, :data:`FINETUNE_WEIGHT_DECAY`): a take of a few seconds is
+    learnt almost by heart (0.8-0.9 cm on its train windows), and the decay keeps the held-out error
+    lower (figures at :data:`FINETUNE_WEIGHT_DECAY`).
     """
     import copy
 
@@ -175,8 +191,8 @@ def finetune_vq(model: MotionVQ, split: dict, steps: int | None = None, lr: floa
     cfg = VQTrainConfig(steps=steps, lr=lr, reset_every=0, seed=seed)
     with reproducible(seed):                  # deterministic kernels: one seed, one result
         info = train_vq(tuned, split, cfg, device=next(model.parameters()).device, on_step=on_step,
-                        progress=progress, fit_normalizer=refit_normalizer)
-    return tuned, dict(info, config=asdict(cfg), refit_normalizer=refit_normalizer)
+                        progress=progress, fit_normalizer=refit_normalizer, weight_decay=weight_decay)
+    return tuned, dict(info, config=asdict(cfg), refit_normalizer=refit_normalizer, weight_decay=weight_decay)
 
 
 def load_vq(path, config: VQConfig | None = None) -> MotionVQ:

@@ -332,6 +332,15 @@ def test_take_splits_feed_the_auto_encoder(tmp_path, clip):
     assert info["steps"] == 3 and set(evaluate_vq(tuned, sp["test"])) >= {"mpjpe_cm"}
     assert all(torch.equal(v, vq.state_dict()[k]) for k, v in before.items())        # the original is untouched
     assert any(not torch.equal(v, tuned.state_dict()[k]) for k, v in before.items())
+    assert info["weight_decay"] == 1.0                                                # FINETUNE_WEIGHT_DECAY
+    # the decay is applied: a strong one shrinks the weights far more than the three Adam steps move them
+    plain, _ = finetune_vq(vq, sp["train"], steps=3, progress=False, weight_decay=0.0)
+    strong, info = finetune_vq(vq, sp["train"], steps=3, progress=False, weight_decay=100.0)
+    norm = lambda m: torch.sqrt(sum((p.detach() ** 2).sum() for p in m.parameters()))
+    assert info["weight_decay"] == 100.0 and norm(strong) < 0.8 * norm(plain)
+    for bad in (-1.0, float("nan"), True, "1"):
+        with pytest.raises(ValueError, match="weight_decay"):
+            finetune_vq(vq, sp["train"], steps=1, progress=False, weight_decay=bad)
 
 
 # A CMU-named skeleton in the layout of ../shared/mocap's take (bvh11 naming), rest pose arms down, 2 frames.
@@ -552,6 +561,20 @@ def test_bench_mocap_speeds_argument():
     for bad in ("0,1", "-1", "fast", "1,,2", "inf"):
         with pytest.raises(argparse.ArgumentTypeError, match="speeds must be"):
             speeds_arg(bad)
+
+
+def test_bench_mocap_weight_decay_argument(capsys):
+    import argparse
+
+    from purposer_lite.bench import decay_arg, main
+
+    assert decay_arg("0") == 0.0 and decay_arg("1.5") == 1.5
+    for bad in ("-1", "much", "nan", "inf"):
+        with pytest.raises(argparse.ArgumentTypeError, match="weight decay must be"):
+            decay_arg(bad)
+    with pytest.raises(SystemExit):                       # argparse names the option and the value
+        main(["mocap", "--bvh", "x.bvh", "--finetune-weight-decay", "-2"])
+    assert "--finetune-weight-decay" in capsys.readouterr().err
 
 
 def test_mirrored_is_the_mirror_image_and_undoes_itself(clip):
