@@ -165,13 +165,14 @@ def main(argv=None) -> int:
         out.append(f"{mo['frames']} frames at 30 fps ({mo['seconds']} s, read at {mo['source_fps']:.0f} fps with the "
                    f"`{mo['joint_map']}` joint map) imported in {mo['import_seconds']:.2f} s.\n")
         ft = mo["finetune"]
+        wd = f" with weight decay {ft['weight_decay']:g}" if ft.get("weight_decay") else ""
         rows = [("retarget_err_cm", "our joints against the source's, scaled to our legs (cm)"),
                 ("bone_dir_err_deg", "bone directions, ours against the source's (deg)"),
                 ("proportions_err_cm", "our segments laid exactly along the source's: the proportions' share (cm)"),
                 ("foot_skate", "foot skating of the imported motion (m/s)"),
                 ("mpjpe_cm", "tiny auto-encoder (synthetic training), every window (cm)"),
                 ("mpjpe_cm_test_windows", "the same, the test windows (cm)"),
-                ("mpjpe_cm_finetuned", f"after {ft['steps']} fine-tuning steps ({ft['seconds']:.0f} s), test windows (cm)"),
+                ("mpjpe_cm_finetuned", f"after {ft['steps']} fine-tuning steps{wd} ({ft['seconds']:.0f} s), test windows (cm)"),
                 ("mpjpe_cm_finetuned_train_windows", "after fine-tuning, the train windows (cm)"),
                 ("mpjpe_cm_finetuned_own_windows_only", "the same fine-tune on the take's own windows only (no copies), test windows (cm)")]
         out.append("| figure | value |\n|---|---|")
