@@ -38,7 +38,7 @@ def decay_arg(text: str) -> float:
     try:
         v = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"weight decay must be a number >= 0, got {text!r}") from None
+        v = float("nan")
     if not 0 <= v < float("inf"):
         raise argparse.ArgumentTypeError(f"weight decay must be a number >= 0, got {text!r}")
     return v

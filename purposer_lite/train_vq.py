@@ -179,7 +179,7 @@ def finetune_vq(model: MotionVQ, split: dict, steps: int | None = None, lr: floa
     (on the CMU take of ``bench mocap``: 300 steps reach 4.7-5.1 cm on held-out windows with a refitted
     normaliser, 27 cm with the synthetic one). No dead-code resets: the codebooks are kept. The weights
     decay towards zero (``weight_decay``, :data:`FINETUNE_WEIGHT_DECAY`): a take of a few seconds is
-    learnt almost by heart (0.8-0.9 cm on its train windows), and the decay keeps the held-out error
+    learnt almost by heart (under 1 cm on its train windows), and the decay keeps the held-out error
     lower (figures at :data:`FINETUNE_WEIGHT_DECAY`).
     """
     import copy
