@@ -68,6 +68,19 @@ def vq_losses(model: MotionVQ, x, root, joints, w_pos: float):
     return dict(loss=rec + w_pos * pos + vq, rec=rec, pos=pos, vq=vq), idx
 
 
+def decay_groups(model: MotionVQ, weight_decay: float) -> list:
+    """AdamW parameter groups: ``weight_decay`` on the weight matrices of the conv nets, none on the biases
+    and the codebooks. A code stands for the encoder outputs near it; decaying it towards zero would pull it
+    away from them (and a bias is an offset, not a capacity to restrain), the usual exception for embeddings
+    and biases. On the CMU take of ``bench mocap``, fine-tune seeds 0 / 1 / 2 / 3: 3.50 / 3.52 / 3.67 / 3.63 cm
+    held out with every parameter decayed (mean 3.58), 3.41 / 3.46 / 3.61 / 3.44 (mean 3.48) with the matrices
+    alone."""
+    decayed = lambda name, p: p.dim() >= 2 and not name.startswith("quantizer.")
+    named = list(model.named_parameters())
+    return [dict(params=[p for n, p in named if decayed(n, p)], weight_decay=weight_decay),
+            dict(params=[p for n, p in named if not decayed(n, p)], weight_decay=0.0)]
+
+
 class _Loss(torch.nn.Module):
     """The training loss as a module's forward, so that DDP can wrap it."""
 
@@ -85,8 +98,8 @@ def train_vq(model: MotionVQ, split: dict, cfg: VQTrainConfig | None = None, dev
 
     ``on_step(step, losses)`` is called after every step (a notebook draws a live curve with it).
     The normaliser is fitted on this split first (``fit_normalizer=False`` keeps the model's: fine-tuning).
-    ``weight_decay``: AdamW's decoupled decay of every weight (codebooks too) towards zero, per unit of
-    learning rate; the pretraining uses none, :func:`finetune_vq` :data:`FINETUNE_WEIGHT_DECAY`.
+    ``weight_decay``: AdamW's decoupled decay towards zero, per unit of learning rate, of the weight
+    matrices (:func:`decay_groups`); the pretraining uses none, :func:`finetune_vq` :data:`FINETUNE_WEIGHT_DECAY`.
     """
     cfg = VQTrainConfig() if cfg is None else cfg
     if isinstance(weight_decay, bool) or not isinstance(weight_decay, (int, float)) or not 0 <= weight_decay < float("inf"):
@@ -98,7 +111,7 @@ def train_vq(model: MotionVQ, split: dict, cfg: VQTrainConfig | None = None, dev
         model.normalizer.fit(feats)
     model.to(device).train()
     x_all, root_all, joints_all = model.normalizer(feats.to(device)), split["root"].to(device), split["joints"].to(device)
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=float(weight_decay))
+    opt = torch.optim.AdamW(decay_groups(model, float(weight_decay)), lr=cfg.lr)
     sched = one_cycle(opt, cfg.lr, cfg.steps, warmup=0.1)
     g = torch.Generator().manual_seed(cfg.seed)
     world = distributed.world()             # several processes: each takes its shard of the global batch
@@ -164,7 +177,9 @@ def evaluate_vq(model: MotionVQ, split: dict, batch_size: int = 256) -> dict:
 # their time-scaled and mirrored copies, the tiny auto-encoder of data version 7), the held-out error at
 # fine-tune seeds 0 / 1 / 2 / 3 was 4.14 / 3.66 / 4.12 / 3.59 cm (mean 3.88) with none, 3.50 / 3.52 / 3.67 /
 # 3.63 (mean 3.58) with 1.0; seed 0 with 0.5 / 0.7 / 1.5 / 2.0: 3.82 / 3.70 / 3.77 / 3.93. Decay towards the
-# pretrained weights instead (an L2 pull, 1e-3 .. 1e-1) made it worse: 4.71 .. 6.45 cm.
+# pretrained weights instead (an L2 pull, 1e-3 .. 1e-1) made it worse: 4.71 .. 6.45 cm. (All of these with every
+# parameter decayed; on the matrices alone, :func:`decay_groups`, 1.0 gives 3.41 / 3.46 / 3.61 / 3.44, 1.5 at
+# seeds 0 / 1 3.49 / 3.56.)
 FINETUNE_WEIGHT_DECAY = 1.0
 
 

@@ -336,8 +336,12 @@ def test_take_splits_feed_the_auto_encoder(tmp_path, clip):
     # the decay is applied: a strong one shrinks the weights far more than the three Adam steps move them
     plain, _ = finetune_vq(vq, sp["train"], steps=3, progress=False, weight_decay=0.0)
     strong, info = finetune_vq(vq, sp["train"], steps=3, progress=False, weight_decay=100.0)
-    norm = lambda m: torch.sqrt(sum((p.detach() ** 2).sum() for p in m.parameters()))
-    assert info["weight_decay"] == 100.0 and norm(strong) < 0.8 * norm(plain)
+    def norm(m, matrices: bool):
+        return torch.sqrt(sum((p.detach() ** 2).sum() for n, p in m.named_parameters()
+                              if (p.dim() >= 2 and not n.startswith("quantizer.")) == matrices))
+    assert info["weight_decay"] == 100.0 and norm(strong, True) < 0.8 * norm(plain, True)
+    # the biases and the codebooks are not decayed: they move only as much as the Adam steps take them
+    assert 0.9 < norm(strong, False) / norm(plain, False) < 1.1
     for bad in (-1.0, float("nan"), True, "1"):
         with pytest.raises(ValueError, match="weight_decay"):
             finetune_vq(vq, sp["train"], steps=1, progress=False, weight_decay=bad)

@@ -188,8 +188,8 @@ def take_splits(motion: ImportedMotion, cfg: WindowConfig = WindowConfig(), seed
     version 6), the held-out error after the fine-tune was 4.82 / 4.44 cm with them against 5.58 / 5.23 cm
     without (``--seed`` 0 / 1). On data version 7 (our body with CMU proportions) the fine-tune on all of
     these reaches 4.14 / 3.66 cm, against 4.17 / 4.37 cm on the take's own windows alone (neither copies nor
-    mirror images); with the fine-tune's weight decay (``train_vq.FINETUNE_WEIGHT_DECAY``) 3.50 / 3.52 cm,
-    against 4.15 / 4.42 cm on the own windows alone (docs/results/bench_mocap.json).
+    mirror images); with the fine-tune's weight decay (``train_vq.FINETUNE_WEIGHT_DECAY``, on the weight
+    matrices) 3.41 / 3.46 cm, against 4.24 / 4.59 cm on the own windows alone (docs/results/bench_mocap.json).
     """
     cfg.validate()
     recs, _ = window_records(motion, 0, cfg, seed)
