@@ -6,7 +6,7 @@
     python -m purposer_lite.bench long --json           > docs/results/bench_long.json
     demo.json: python -m purposer_lite demo --out DIR --seed 0, timed from an empty cache and cached (with its metrics.json)
     python -m purposer_lite.experiments table1 --out docs/results --seed 1 --json > docs/results/table1_seed1.json
-    python -m purposer_lite.bench mocap --bvh ../shared/mocap/cmu_131_02.bvh --json > docs/results/bench_mocap.json
+    python -m purposer_lite.bench mocap --bvh ../shared/mocap/cmu_131_02.bvh --json --pretrain-seeds 1,2 > docs/results/bench_mocap.json
     build.json: build_seconds of data_synth build per preset ({preset: {build_seconds: [...], bytes, clips}})
     train_ddp.json: python -m purposer_lite.train STAGE --data DIR, one process and under torchrun (their JSON lines)
     test_suite.json, test_suite_full_budget.json: python docs/test_timing.py LOG (the README's test command, timed)
@@ -199,6 +199,12 @@ def main(argv=None) -> int:
                    f"{mo['mpjpe_cm_finetuned']:.1f} cm{ftw}, while the train windows reach "
                    f"{mo['mpjpe_cm_finetuned_train_windows']:.1f} cm: {mo['windows']['train']} windows of one take are little "
                    f"data.{scaled}\n")
+        ps = mo.get("pretraining_seeds")
+        if ps:
+            out.append(f"The same fine-tune (seed {ps['finetune_seed']}) from auto-encoders pretrained with seeds "
+                       f"{', '.join(map(str, ps['seeds']))} (`--pretrain-seeds`; the same config and data): "
+                       f"{', '.join(f'{e:.2f}' for e in ps['mpjpe_cm_finetuned'])} cm, mean {ps['mean']:.2f}, standard "
+                       f"deviation {ps['std']:.2f}. The figure above is one draw of the pretraining.\n")
         if mo.get("note"):
             out.append(f"Measured with {mo['note']}.\n")
     ts, tf = _load("test_suite.json"), _load("test_suite_full_budget.json")

@@ -44,6 +44,17 @@ def decay_arg(text: str) -> float:
     return v
 
 
+def seeds_arg(text: str) -> tuple:
+    """``type=`` for ``--pretrain-seeds``: comma-separated seeds, each once."""
+    try:
+        out = tuple(seed_arg(v) for v in text.split(","))
+    except argparse.ArgumentTypeError as e:
+        raise argparse.ArgumentTypeError(f"seeds must be comma-separated integers such as 1,2: {e}") from None
+    if len(set(out)) != len(out):
+        raise argparse.ArgumentTypeError(f"seeds must differ, got {text!r}")
+    return out
+
+
 # the per-segment bounds a long-term motion is held to (issue 16): walk path error and target error, cm
 LONG_BOUNDS_CM = dict(path=10.0, target=8.0)
 
@@ -124,6 +135,8 @@ def bench_mocap(args) -> dict:
         alone, _ = finetune_vq(vq, {k: v[:own] for k, v in splits["train"].items()}, steps=args.finetune_steps,
                                seed=args.seed, progress=not args.json, weight_decay=wd)
         plain = dict(mpjpe_cm_finetuned_own_windows_only=round(evaluate_vq(alone, splits["test"])["mpjpe_cm"], 3))
+    if args.pretrain_seeds:     # the same fine-tune from auto-encoders pretrained with other seeds: the spread
+        plain.update(pretraining_seeds=_over_pretraining(args, splits, wd, after_test["mpjpe_cm"]))
     return dict(file=str(args.bvh), joint_map=motion.info["joint_map"], source_fps=motion.info["source_fps"],
                 frames=motion.frames, seconds=motion.info["seconds"], import_seconds=round(import_s, 3),
                 retarget_err_cm=round(rt["retarget_err_cm"], 3), bone_dir_err_deg=round(rt["bone_dir_err_deg"], 4),
@@ -147,6 +160,33 @@ def bench_mocap(args) -> dict:
                                  + (", and the mirror images of all of these" if args.mirror else ""),
                               measured_on="its test windows (the last 25%)"),
                 vq_checkpoint=vinfo["path"], threads=torch.get_num_threads())
+
+
+def _over_pretraining(args, splits, wd: float, default_err: float) -> dict:
+    """``mpjpe_cm_finetuned`` from the default auto-encoder and from those pretrained with each of
+    ``args.pretrain_seeds`` (the same config and data; trained and cached on first use), each fine-tuned as
+    the default one is. One pretraining is one draw: on the CMU take of ``bench mocap`` the figure ran from
+    3.4 to 4.5 cm over five of them."""
+    import statistics
+
+    from data_synth.dataset import load_or_build
+
+    from .train_vq import VQTrainConfig, evaluate_vq, finetune_vq, pretrained_vq
+
+    ds = load_or_build("tiny", progress=not args.json)
+    base = VQTrainConfig()
+    seeds, errs = [base.seed], [default_err]
+    for s in args.pretrain_seeds:
+        if s == base.seed:
+            continue
+        vq, _ = pretrained_vq(ds, train=replace(base, seed=s), progress=not args.json, device=args.device)
+        tuned, _ = finetune_vq(vq, splits["train"], steps=args.finetune_steps, seed=args.seed,
+                               progress=not args.json, weight_decay=wd)
+        seeds.append(s)
+        errs.append(evaluate_vq(tuned, splits["test"])["mpjpe_cm"])
+    return dict(seeds=seeds, mpjpe_cm_finetuned=[round(e, 3) for e in errs], mean=round(statistics.fmean(errs), 3),
+                std=round(statistics.stdev(errs), 3) if len(errs) > 1 else 0.0, min=round(min(errs), 3),
+                max=round(max(errs), 3), finetune_seed=args.seed)
 
 
 def bench_gpt(args) -> dict:
@@ -337,6 +377,9 @@ def main(argv=None) -> int:
     mp.add_argument("--finetune-steps", type=positive_int, default=300, help="fine-tuning steps on the take's train windows")
     mp.add_argument("--finetune-weight-decay", type=decay_arg, default=None,
                     help="AdamW weight decay of the fine-tune (default: purposer_lite.train_vq.FINETUNE_WEIGHT_DECAY; 0: none)")
+    mp.add_argument("--pretrain-seeds", type=seeds_arg, default=(),
+                    help="also fine-tune auto-encoders pretrained with these seeds (comma-separated; trained and "
+                         "cached on first use, minutes each) and report the spread under pretraining_seeds")
     mp.add_argument("--no-mirror", dest="mirror", action="store_false",
                     help="fine-tune without the mirror images of the train windows")
     mp.add_argument("--speeds", type=speeds_arg, default=None,

@@ -616,3 +616,48 @@ def test_take_splits_add_mirror_images_of_the_train_windows_only(clip):
     # a mirror image's wrists trade places: the left wrist's height follows the original's right wrist
     lw, rw = JOINT_INDEX["left_wrist"], JOINT_INDEX["right_wrist"]
     assert torch.allclose(img["joints"][n, :, lw, 2], img["joints"][0, :, rw, 2], atol=1e-4)
+
+
+def test_bench_mocap_pretrain_seeds(tmp_path, clip, monkeypatch, capsys):
+    """``--pretrain-seeds``: each seed's auto-encoder is pretrained with that seed, fine-tuned as the default one
+    is, and the spread is the spread of those errors; a bad list is refused naming the option."""
+    import argparse
+    import statistics
+
+    import data_synth.dataset
+    import purposer_lite.train_vq as tv
+    from purposer_lite.autoencoder import MotionVQ, VQConfig
+    from purposer_lite.bench import _over_pretraining, main, seeds_arg
+    from purposer_lite.features import motion_to_features
+
+    assert seeds_arg("1,2") == (1, 2) and seeds_arg("7") == (7,)
+    for bad in ("1,1", "one", "-1", "1,,2"):
+        with pytest.raises(argparse.ArgumentTypeError, match="seeds must"):
+            seeds_arg(bad)
+    with pytest.raises(SystemExit):
+        main(["mocap", "--bvh", "x.bvh", "--pretrain-seeds", "2,2"])
+    assert "--pretrain-seeds" in capsys.readouterr().err
+
+    root, rot6d, _ = clip
+    export_bvh(tmp_path / "a.bvh", root.repeat(3, 1), rot6d.repeat(3, 1, 1))
+    sp = take_splits(import_bvh(tmp_path / "a.bvh"), WindowConfig(stride=16))
+    asked = []
+
+    def pretrained(ds, train, **kw):             # a tiny model per seed, its weights drawn from that seed
+        asked.append(train.seed)
+        torch.manual_seed(train.seed)
+        vq = MotionVQ(VQConfig(width=16, blocks=1, groups=2, codes=8, code_dim=4))
+        vq.normalizer.fit(motion_to_features(sp["train"]["root"], sp["train"]["rot6d"]))
+        return vq, {}
+
+    monkeypatch.setattr(data_synth.dataset, "load_or_build", lambda *a, **k: None)
+    monkeypatch.setattr(tv, "pretrained_vq", pretrained)
+    args = argparse.Namespace(pretrain_seeds=(0, 3, 5), finetune_steps=2, seed=0, json=True, device="cpu")
+    out = _over_pretraining(args, sp, 1.0, 9.5)
+    assert asked == [3, 5]                                    # seed 0 is the default model, measured already
+    assert out["seeds"] == [0, 3, 5] and out["mpjpe_cm_finetuned"][0] == 9.5
+    errs = out["mpjpe_cm_finetuned"]
+    assert len(set(errs)) == 3 and all(e > 0 for e in errs)   # two other models, two other errors
+    assert out["mean"] == pytest.approx(statistics.fmean(errs), abs=2e-3)
+    assert out["std"] == pytest.approx(statistics.stdev(errs), abs=2e-3)
+    assert out["min"] == min(errs) and out["max"] == max(errs) and out["finetune_seed"] == 0
