@@ -49,7 +49,7 @@ def seeds_arg(text: str) -> tuple:
     try:
         out = tuple(seed_arg(v) for v in text.split(","))
     except argparse.ArgumentTypeError as e:
-        raise argparse.ArgumentTypeError(f"seeds must be comma-separated integers such as 1,2: {e}") from None
+        raise argparse.ArgumentTypeError(f"seeds must be comma-separated seeds such as 1,2, got {text!r} ({e})") from None
     if len(set(out)) != len(out):
         raise argparse.ArgumentTypeError(f"seeds must differ, got {text!r}")
     return out
