@@ -121,7 +121,8 @@ def bench_mocap(args) -> dict:
     speeds = SPEEDS if args.speeds is None else args.speeds
     splits = take_splits(motion, WindowConfig(), seed=args.seed, speeds=speeds, mirror=args.mirror)
     own = len(windows(motion.frames, WindowConfig())["train"])     # the take's own train windows come first
-    vq, vinfo = pretrained_vq(load_or_build("tiny", progress=not args.json), progress=not args.json, device=args.device)
+    ds = load_or_build("tiny", progress=not args.json)
+    vq, vinfo = pretrained_vq(ds, progress=not args.json, device=args.device)
     every = {k: torch.cat([splits["train"][k][:own], splits["test"][k]]) for k in ("root", "rot6d", "joints")}
     before_all, before_test = evaluate_vq(vq, every), evaluate_vq(vq, splits["test"])
     t1 = time.perf_counter()
@@ -130,13 +131,13 @@ def bench_mocap(args) -> dict:
     finetune_s = time.perf_counter() - t1
     after_test = evaluate_vq(tuned, splits["test"])
     after_train = evaluate_vq(tuned, {k: v[:own] for k, v in splits["train"].items()})
-    plain = {}
+    extra = {}
     if speeds or args.mirror:   # the same fine-tune on the take's own windows only: what the copies add
         alone, _ = finetune_vq(vq, {k: v[:own] for k, v in splits["train"].items()}, steps=args.finetune_steps,
                                seed=args.seed, progress=not args.json, weight_decay=wd)
-        plain = dict(mpjpe_cm_finetuned_own_windows_only=round(evaluate_vq(alone, splits["test"])["mpjpe_cm"], 3))
+        extra.update(mpjpe_cm_finetuned_own_windows_only=round(evaluate_vq(alone, splits["test"])["mpjpe_cm"], 3))
     if args.pretrain_seeds:     # the same fine-tune from auto-encoders pretrained with other seeds: the spread
-        plain.update(pretraining_seeds=_over_pretraining(args, splits, wd, after_test["mpjpe_cm"]))
+        extra.update(pretraining_seeds=_over_pretraining(args, ds, splits, wd, after_test["mpjpe_cm"]))
     return dict(file=str(args.bvh), joint_map=motion.info["joint_map"], source_fps=motion.info["source_fps"],
                 frames=motion.frames, seconds=motion.info["seconds"], import_seconds=round(import_s, 3),
                 retarget_err_cm=round(rt["retarget_err_cm"], 3), bone_dir_err_deg=round(rt["bone_dir_err_deg"], 4),
@@ -148,7 +149,7 @@ def bench_mocap(args) -> dict:
                 mpjpe_cm=round(before_all["mpjpe_cm"], 3), mpjpe_cm_test_windows=round(before_test["mpjpe_cm"], 3),
                 mpjpe_cm_finetuned=round(after_test["mpjpe_cm"], 3),
                 mpjpe_cm_finetuned_train_windows=round(after_train["mpjpe_cm"], 3),
-                **plain,
+                **extra,
                 mpjpe_cm_finetuned_per_joint={k: round(v, 2) for k, v in after_test["per_joint_cm"].items()},
                 finetune=dict(steps=info["steps"], batch_size=info["config"]["batch_size"], lr=info["config"]["lr"],
                               weight_decay=info["weight_decay"],
@@ -162,18 +163,15 @@ def bench_mocap(args) -> dict:
                 vq_checkpoint=vinfo["path"], threads=torch.get_num_threads())
 
 
-def _over_pretraining(args, splits, wd: float, default_err: float) -> dict:
+def _over_pretraining(args, ds, splits, wd: float, default_err: float) -> dict:
     """``mpjpe_cm_finetuned`` from the default auto-encoder and from those pretrained with each of
-    ``args.pretrain_seeds`` (the same config and data; trained and cached on first use), each fine-tuned as
+    ``args.pretrain_seeds`` (the same config, on ``ds``; trained and cached on first use), each fine-tuned as
     the default one is. One pretraining is one draw: on the CMU take of ``bench mocap`` the figure ran from
     3.4 to 4.5 cm over five of them."""
     import statistics
 
-    from data_synth.dataset import load_or_build
-
     from .train_vq import VQTrainConfig, evaluate_vq, finetune_vq, pretrained_vq
 
-    ds = load_or_build("tiny", progress=not args.json)
     base = VQTrainConfig()
     seeds, errs = [base.seed], [default_err]
     for s in args.pretrain_seeds:

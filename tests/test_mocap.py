@@ -624,7 +624,6 @@ def test_bench_mocap_pretrain_seeds(tmp_path, clip, monkeypatch, capsys):
     import argparse
     import statistics
 
-    import data_synth.dataset
     import purposer_lite.train_vq as tv
     from purposer_lite.autoencoder import MotionVQ, VQConfig
     from purposer_lite.bench import _over_pretraining, main, seeds_arg
@@ -650,10 +649,9 @@ def test_bench_mocap_pretrain_seeds(tmp_path, clip, monkeypatch, capsys):
         vq.normalizer.fit(motion_to_features(sp["train"]["root"], sp["train"]["rot6d"]))
         return vq, {}
 
-    monkeypatch.setattr(data_synth.dataset, "load_or_build", lambda *a, **k: None)
     monkeypatch.setattr(tv, "pretrained_vq", pretrained)
     args = argparse.Namespace(pretrain_seeds=(0, 3, 5), finetune_steps=2, seed=0, json=True, device="cpu")
-    out = _over_pretraining(args, sp, 1.0, 9.5)
+    out = _over_pretraining(args, None, sp, 1.0, 9.5)
     assert asked == [3, 5]                                    # seed 0 is the default model, measured already
     assert out["seeds"] == [0, 3, 5] and out["mpjpe_cm_finetuned"][0] == 9.5
     errs = out["mpjpe_cm_finetuned"]
