@@ -205,6 +205,15 @@ def main(argv=None) -> int:
                        f"{', '.join(map(str, ps['seeds']))} (`--pretrain-seeds`; the same config and data): "
                        f"{', '.join(f'{e:.2f}' for e in ps['mpjpe_cm_finetuned'])} cm, mean {ps['mean']:.2f}, standard "
                        f"deviation {ps['std']:.2f}. The figure above is one draw of the pretraining.\n")
+        nv = mo.get("test_pose_novelty_deg")
+        if nv:
+            parts = ", ".join(f"{k.replace('_', ' ')} {v['mean']:.1f}" for k, v in nv["parts"].items())
+            out.append(f"How new the test windows' poses are (`test_pose_novelty_deg`, `pose_novelty`): a test frame's "
+                       f"local joint rotations lie {nv['body']['mean']:.1f} degrees on average ({nv['body']['max']:.1f} at "
+                       f"most) from those of the nearest of {nv['frames']['train']} train frames"
+                       f"{' (mirror images included)' if nv['mirrored'] else ''}, taken as a whole body; by part: "
+                       f"{parts}. Each joint on its own finds a train frame within {nv['each_joint']['mean']:.1f} degrees: "
+                       f"the joints' rotations were seen, but not in the same pose.\n")
         if mo.get("note"):
             out.append(f"Measured with {mo['note']}.\n")
     ts, tf = _load("test_suite.json"), _load("test_suite_full_budget.json")

@@ -109,7 +109,7 @@ def bench_mocap(args) -> dict:
     from data_synth.dataset import load_or_build
 
     from .metrics import foot_skate
-    from .mocap.dataset import SPEEDS, WindowConfig, take_splits, windows
+    from .mocap.dataset import SPEEDS, WindowConfig, pose_novelty, take_splits, windows
     from .mocap.retarget import import_bvh, retarget_error
     from .train_vq import FINETUNE_WEIGHT_DECAY, evaluate_vq, finetune_vq, pretrained_vq
 
@@ -151,6 +151,7 @@ def bench_mocap(args) -> dict:
                 mpjpe_cm_finetuned_train_windows=round(after_train["mpjpe_cm"], 3),
                 **extra,
                 mpjpe_cm_finetuned_per_joint={k: round(v, 2) for k, v in after_test["per_joint_cm"].items()},
+                test_pose_novelty_deg=pose_novelty(motion, WindowConfig(), mirror=args.mirror),
                 finetune=dict(steps=info["steps"], batch_size=info["config"]["batch_size"], lr=info["config"]["lr"],
                               weight_decay=info["weight_decay"],
                               normaliser="refitted to the take" if info["refit_normalizer"] else "kept",

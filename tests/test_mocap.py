@@ -659,3 +659,80 @@ def test_bench_mocap_pretrain_seeds(tmp_path, clip, monkeypatch, capsys):
     assert out["mean"] == pytest.approx(statistics.fmean(errs), abs=2e-3)
     assert out["std"] == pytest.approx(statistics.stdev(errs), abs=2e-3)
     assert out["min"] == min(errs) and out["max"] == max(errs) and out["finetune_seed"] == 0
+
+
+def _posed(frames, bent=()):
+    """``(T, 22, 6)`` rotations: every joint at rest, each joint named in ``bent`` turned 30 degrees about z."""
+    from data_synth.rotations import matrix_to_rot6d, rot_z
+
+    R = torch.eye(3).repeat(frames, NUM_JOINTS, 1, 1)
+    for name in bent:
+        R[:, JOINT_INDEX[name]] = rot_z(torch.tensor(torch.pi / 6))
+    return matrix_to_rot6d(R)
+
+
+def test_pose_novelty_known_answers():
+    """The nearest train pose, by the mean angle over a part's joints: 30 degrees at one elbow is 30 / 4 for its
+    arm and 30 / 21 for the body; a pose seen in pieces counts as new for the body only; mirror images count as
+    seen only with ``mirror``."""
+    from purposer_lite.mocap.dataset import BODY_PARTS, pose_novelty
+
+    cfg = WindowConfig()                                # 160 frames: train 0-95, one test window 96-159
+    root = torch.zeros(160, 3)
+    at_rest = _posed(96)
+
+    def take(train_rot, test_rot):
+        return _motion(root, torch.cat([train_rot, test_rot]))
+
+    out = pose_novelty(take(at_rest, _posed(64, ["right_elbow"])), cfg, mirror=False)
+    assert out["frames"] == dict(train=96, test=64) and not out["mirrored"]
+    assert out["body"]["mean"] == out["body"]["max"] == pytest.approx(30 / 21, abs=0.01)
+    assert out["each_joint"]["mean"] == pytest.approx(30 / 21, abs=0.01)
+    assert out["parts"]["right_arm"]["max"] == pytest.approx(7.5, abs=0.01)
+    assert set(out["parts"]) == set(BODY_PARTS)
+    assert all(v["max"] < 0.01 for k, v in out["parts"].items() if k != "right_arm")
+
+    # both elbows bent at test; train frames bend one or the other: each joint was seen, the pose was not
+    pieces = torch.cat([_posed(48, ["right_elbow"]), _posed(48, ["left_elbow"])])
+    out = pose_novelty(take(pieces, _posed(64, ["right_elbow", "left_elbow"])), cfg, mirror=False)
+    assert out["each_joint"]["max"] < 0.01
+    assert out["body"]["mean"] == pytest.approx(30 / 21, abs=0.01)
+    assert out["parts"]["right_arm"]["max"] < 0.01 and out["parts"]["left_arm"]["max"] < 0.01
+
+    # the test part is the mirror image of the train part: seen with mirror images, 30 degrees twice without
+    m = take(_posed(96, ["right_elbow"]), mirrored(_motion(root[:64], _posed(64, ["right_elbow"]))).rot6d)
+    assert pose_novelty(m, cfg)["body"]["max"] < 0.01
+    plain = pose_novelty(m, cfg, mirror=False)
+    assert plain["body"]["mean"] == pytest.approx(60 / 21, abs=0.01)
+    assert plain["parts"]["left_arm"]["mean"] == plain["parts"]["right_arm"]["mean"] == pytest.approx(7.5, abs=0.01)
+    with pytest.raises(ValueError, match="fewer than two windows"):
+        pose_novelty(_motion(root[:100], _posed(100)), cfg)
+
+
+def test_bench_mocap_prints_the_named_figures(tmp_path, clip, monkeypatch, capsys):
+    """``bench mocap --json`` end to end, with a small stand-in for the cached auto-encoder: the fields the issue
+    names, the fine-tune's budget, and the test part's pose novelty, which is :func:`pose_novelty`'s."""
+    import data_synth.dataset as dd
+    import purposer_lite.train_vq as tv
+    from purposer_lite.autoencoder import MotionVQ, VQConfig
+    from purposer_lite.bench import main
+    from purposer_lite.mocap.dataset import pose_novelty
+
+    root, rot6d, _ = clip
+    path = tmp_path / "a.bvh"
+    export_bvh(path, root.repeat(3, 1), rot6d.repeat(3, 1, 1))
+
+    def pretrained(ds, **kw):
+        torch.manual_seed(0)
+        vq = MotionVQ(VQConfig(width=16, blocks=1, groups=2, codes=8, code_dim=4))
+        return vq, {"path": "stand-in"}
+
+    monkeypatch.setattr(dd, "load_or_build", lambda *a, **k: None)
+    monkeypatch.setattr(tv, "pretrained_vq", pretrained)
+    assert main(["mocap", "--bvh", str(path), "--finetune-steps", "2", "--speeds", "none", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    for k in ("frames", "seconds", "retarget_err_cm", "foot_skate", "mpjpe_cm", "mpjpe_cm_finetuned"):
+        assert isinstance(out[k], (int, float)) and out[k] == out[k], k
+    assert out["frames"] == 192 and out["retarget_err_cm"] < 0.5
+    assert out["finetune"]["steps"] == 2 and out["windows"]["speeds"] == [] and out["windows"]["mirrored"]
+    assert out["test_pose_novelty_deg"] == json.loads(json.dumps(pose_novelty(import_bvh(path))))

@@ -208,6 +208,60 @@ def take_splits(motion: ImportedMotion, cfg: WindowConfig = WindowConfig(), seed
     return {s: records_to_tensors(recs[s]) for s in SPLITS}
 
 
+# the body's parts for :func:`pose_novelty` (the pelvis's rotation is the body's heading and tilt: left out)
+BODY_PARTS = {
+    "trunk": ("spine1", "spine2", "spine3", "neck", "head"),
+    **{f"{side}_arm": tuple(f"{side}_{j}" for j in ("collar", "shoulder", "elbow", "wrist")) for side in ("left", "right")},
+    **{f"{side}_leg": tuple(f"{side}_{j}" for j in ("hip", "knee", "ankle", "foot")) for side in ("left", "right")},
+}
+
+
+@torch.no_grad()
+def pose_novelty(motion: ImportedMotion, cfg: WindowConfig = WindowConfig(), mirror: bool = True,
+                 chunk: int = 256) -> dict:
+    """How far the poses of a take's test windows lie from every pose of its train part, in degrees.
+
+    For each test frame, the distance to a train frame is the mean, over a set of joints, of the angle
+    between the two frames' local rotations of each joint; the figure is that distance to the nearest train
+    frame. ``body``: over all joints but the pelvis at once (a pose seen as a whole); each of
+    :data:`BODY_PARTS`: over that part's joints; ``each_joint``: each joint's nearest train frame found on
+    its own, then the mean over the joints (so a pose made of parts seen in different frames scores 0 here
+    but not in ``body``). Each gives ``mean`` and ``max`` over the test frames. The train part is the frames
+    before the first test window (those the fine-tune's copies are made of) and, with ``mirror``, their
+    :func:`mirrored` images, as in :func:`take_splits`; time-scaled copies add no pose of their own.
+
+    What it tells: a test frame far from every train pose is one the fine-tune never showed the
+    auto-encoder. On the CMU take of ``bench mocap``, ``body`` is 8.6 degrees on average (13.7 at most) while
+    ``each_joint`` is 2.4: the joints' rotations were seen, but not together. The take kicks twice: in its
+    train part with the right hand hanging (0.86-0.96 m above the floor), in its test part with the hand
+    held up at 1.05 m; and the test part's kick (the ankle 0.53 m up) and raised hand (1.48 m) go higher
+    than any train frame (0.45 m, 1.46 m).
+    """
+    cfg.validate()
+    w = windows(motion.frames, cfg)
+    cut, end = w["test"][0], w["test"][-1] + cfg.frames
+    R = rot6d_to_matrix(motion.rot6d.double()).flatten(-2)                     # (T, J, 9)
+    train = R[:cut]
+    if mirror:
+        train = torch.cat([train, rot6d_to_matrix(mirrored(motion).rot6d.double()).flatten(-2)[:cut]])
+    test = R[cut:end]
+    joints = [j for j in range(len(JOINT_NAMES)) if JOINT_NAMES[j] != "pelvis"]
+    groups = {"body": joints, **{k: [JOINT_INDEX[n] for n in v] for k, v in BODY_PARTS.items()}}
+    nearest = {k: [] for k in groups}
+    each = []
+    for s in range(0, len(test), chunk):
+        te = test[s:s + chunk]
+        # trace(A^T B) = 1 + 2 cos(angle) for two rotations A, B: one matrix product per joint
+        ang = torch.stack([torch.rad2deg(torch.acos(((te[:, j] @ train[:, j].T - 1) / 2).clamp(-1, 1)))
+                           for j in range(R.shape[1])])                         # (J, chunk, train frames)
+        for k, idx in groups.items():
+            nearest[k].append(ang[idx].mean(0).min(1).values)
+        each.append(ang[joints].min(2).values.mean(0))
+    stat = lambda v: dict(mean=round(float(torch.cat(v).mean()), 2), max=round(float(torch.cat(v).max()), 2))
+    return dict(body=stat(nearest.pop("body")), each_joint=stat(each), parts={k: stat(v) for k, v in nearest.items()},
+                frames=dict(train=len(train), test=len(test)), mirrored=mirror)
+
+
 def bvh_files(inputs) -> list:
     """The BVH files named by ``inputs`` (files, or folders searched recursively), sorted; an error for a
     path that does not exist or a folder with none."""
