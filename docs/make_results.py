@@ -209,9 +209,9 @@ def main(argv=None) -> int:
         if nv:
             parts = ", ".join(f"{k.replace('_', ' ')} {v['mean']:.1f}" for k, v in nv["parts"].items())
             out.append(f"How new the test windows' poses are (`test_pose_novelty_deg`, `pose_novelty`): a test frame's "
-                       f"local joint rotations lie {nv['body']['mean']:.1f} degrees on average ({nv['body']['max']:.1f} at "
-                       f"most) from those of the nearest of {nv['frames']['train']} train frames"
-                       f"{' (mirror images included)' if nv['mirrored'] else ''}, taken as a whole body; by part: "
+                       f"pose (its local joint rotations, all joints but the pelvis at once) lies {nv['body']['mean']:.1f} "
+                       f"degrees on average ({nv['body']['max']:.1f} at most) from the nearest of {nv['frames']['train']} "
+                       f"train frames{' (mirror images included)' if nv['mirrored'] else ''}; by part: "
                        f"{parts}. Each joint on its own finds a train frame within {nv['each_joint']['mean']:.1f} degrees: "
                        f"the joints' rotations were seen, but not in the same pose.\n")
         if mo.get("note"):
