@@ -217,8 +217,7 @@ BODY_PARTS = {
 
 
 @torch.no_grad()
-def pose_novelty(motion: ImportedMotion, cfg: WindowConfig = WindowConfig(), mirror: bool = True,
-                 chunk: int = 256) -> dict:
+def pose_novelty(motion: ImportedMotion, cfg: WindowConfig = WindowConfig(), mirror: bool = True) -> dict:
     """How far the poses of a take's test windows lie from every pose of its train part, in degrees.
 
     For each test frame, the distance to a train frame is the mean, over a set of joints, of the angle
@@ -249,6 +248,7 @@ def pose_novelty(motion: ImportedMotion, cfg: WindowConfig = WindowConfig(), mir
     groups = {"body": joints, **{k: [JOINT_INDEX[n] for n in v] for k, v in BODY_PARTS.items()}}
     nearest = {k: [] for k in groups}
     each = []
+    chunk = max(1, 2 ** 25 // (R.shape[1] * len(train)))     # test frames at a time: at most 256 MB of angles
     for s in range(0, len(test), chunk):
         te = test[s:s + chunk]
         # trace(A^T B) = 1 + 2 cos(angle) for two rotations A, B: one matrix product per joint
