@@ -24,6 +24,25 @@ def clip(debug_dataset):
     return d["root"][far], d["rot6d"][far], d["joints"][far]
 
 
+def tripled_take(path, clip):
+    """``clip`` played three times over (192 frames: train and test windows), written as BVH to ``path``."""
+    root, rot6d, _ = clip
+    export_bvh(path, root.repeat(3, 1), rot6d.repeat(3, 1, 1))
+    return path
+
+
+def small_vq(seed=0, fit_on=None):
+    """A small auto-encoder with weights drawn from ``seed``, its normaliser fitted on the split ``fit_on``."""
+    from purposer_lite.autoencoder import MotionVQ, VQConfig
+    from purposer_lite.features import motion_to_features
+
+    torch.manual_seed(seed)
+    vq = MotionVQ(VQConfig(width=16, blocks=1, groups=2, codes=8, code_dim=4))
+    if fit_on is not None:
+        vq.normalizer.fit(motion_to_features(fit_on["root"], fit_on["rot6d"]))
+    return vq
+
+
 def three_joint_bvh(order="ZXY", angles=((30.0, 0.0, 0.0), (0.0, 90.0, 0.0)), fps=30, frames=2):
     """Root at (1, 2, 3) with a child 1 unit along +y and a grandchild 1 unit along +x."""
     ch = " ".join(f"{a}rotation" for a in order)
@@ -317,16 +336,10 @@ def test_import_cli_writes_a_dataset_the_trainers_read(tmp_path, clip):
 
 
 def test_take_splits_feed_the_auto_encoder(tmp_path, clip):
-    from purposer_lite.autoencoder import MotionVQ, VQConfig
     from purposer_lite.train_vq import evaluate_vq, finetune_vq
 
-    root, rot6d, _ = clip
-    export_bvh(tmp_path / "a.bvh", root.repeat(3, 1), rot6d.repeat(3, 1, 1))
-    sp = take_splits(import_bvh(tmp_path / "a.bvh"), WindowConfig(stride=16))
-    torch.manual_seed(0)
-    vq = MotionVQ(VQConfig(width=16, blocks=1, groups=2, codes=8, code_dim=4))
-    from purposer_lite.features import motion_to_features
-    vq.normalizer.fit(motion_to_features(sp["train"]["root"], sp["train"]["rot6d"]))
+    sp = take_splits(import_bvh(tripled_take(tmp_path / "a.bvh", clip)), WindowConfig(stride=16))
+    vq = small_vq(0, sp["train"])
     before = {k: v.clone() for k, v in vq.state_dict().items()}
     tuned, info = finetune_vq(vq, sp["train"], steps=3, progress=False)
     assert info["steps"] == 3 and set(evaluate_vq(tuned, sp["test"])) >= {"mpjpe_cm"}
@@ -625,9 +638,7 @@ def test_bench_mocap_pretrain_seeds(tmp_path, clip, monkeypatch, capsys):
     import statistics
 
     import purposer_lite.train_vq as tv
-    from purposer_lite.autoencoder import MotionVQ, VQConfig
     from purposer_lite.bench import _over_pretraining, main, seeds_arg
-    from purposer_lite.features import motion_to_features
 
     assert seeds_arg("1,2") == (1, 2) and seeds_arg("7") == (7,)
     for bad in ("1,1", "one", "-1", "1,,2"):
@@ -637,17 +648,12 @@ def test_bench_mocap_pretrain_seeds(tmp_path, clip, monkeypatch, capsys):
         main(["mocap", "--bvh", "x.bvh", "--pretrain-seeds", "2,2"])
     assert "--pretrain-seeds" in capsys.readouterr().err
 
-    root, rot6d, _ = clip
-    export_bvh(tmp_path / "a.bvh", root.repeat(3, 1), rot6d.repeat(3, 1, 1))
-    sp = take_splits(import_bvh(tmp_path / "a.bvh"), WindowConfig(stride=16))
+    sp = take_splits(import_bvh(tripled_take(tmp_path / "a.bvh", clip)), WindowConfig(stride=16))
     asked = []
 
     def pretrained(ds, train, **kw):             # a tiny model per seed, its weights drawn from that seed
         asked.append(train.seed)
-        torch.manual_seed(train.seed)
-        vq = MotionVQ(VQConfig(width=16, blocks=1, groups=2, codes=8, code_dim=4))
-        vq.normalizer.fit(motion_to_features(sp["train"]["root"], sp["train"]["rot6d"]))
-        return vq, {}
+        return small_vq(train.seed, sp["train"]), {}
 
     monkeypatch.setattr(tv, "pretrained_vq", pretrained)
     args = argparse.Namespace(pretrain_seeds=(0, 3, 5), finetune_steps=2, seed=0, json=True, device="cpu")
@@ -714,21 +720,12 @@ def test_bench_mocap_prints_the_named_figures(tmp_path, clip, monkeypatch, capsy
     names, the fine-tune's budget, and the test part's pose novelty, which is :func:`pose_novelty`'s."""
     import data_synth.dataset as dd
     import purposer_lite.train_vq as tv
-    from purposer_lite.autoencoder import MotionVQ, VQConfig
     from purposer_lite.bench import main
     from purposer_lite.mocap.dataset import pose_novelty
 
-    root, rot6d, _ = clip
-    path = tmp_path / "a.bvh"
-    export_bvh(path, root.repeat(3, 1), rot6d.repeat(3, 1, 1))
-
-    def pretrained(ds, **kw):
-        torch.manual_seed(0)
-        vq = MotionVQ(VQConfig(width=16, blocks=1, groups=2, codes=8, code_dim=4))
-        return vq, {"path": "stand-in"}
-
+    path = tripled_take(tmp_path / "a.bvh", clip)
     monkeypatch.setattr(dd, "load_or_build", lambda *a, **k: None)
-    monkeypatch.setattr(tv, "pretrained_vq", pretrained)
+    monkeypatch.setattr(tv, "pretrained_vq", lambda ds, **kw: (small_vq(), {"path": "stand-in"}))
     assert main(["mocap", "--bvh", str(path), "--finetune-steps", "2", "--speeds", "none", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     for k in ("frames", "seconds", "retarget_err_cm", "foot_skate", "mpjpe_cm", "mpjpe_cm_finetuned"):
