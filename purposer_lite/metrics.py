@@ -15,7 +15,9 @@ All functions take torch tensors, batch-first, and validate their input:
   from our VPoser stand-in (FD_static);
 - ``foot_skate``: mean horizontal speed of foot joints near the floor (no contact labels
   needed, so it applies to generated motion); ``data_synth.stats.foot_skate`` is the
-  labelled ground-truth version.
+  labelled ground-truth version;
+- ``motion_quality``: how a motion moves (foot speed at contact frames, jerk, pelvis turning speed,
+  glitch frames), and ``beside_data``: those figures as ratios to the data's own on the same clips.
 """
 from __future__ import annotations
 
@@ -165,3 +167,103 @@ def foot_skate(joints: torch.Tensor, fps: int = 30, heights=(0.09, 0.04)) -> flo
     low = (f[:, 1:, :, 2] < limit) & (f[:, :-1, :, 2] < limit)
     v = (f[:, 1:, :, :2] - f[:, :-1, :, :2]).norm(dim=-1) * fps
     return float(v[low].mean()) if low.any() else 0.0
+
+
+def jerk(joints: torch.Tensor) -> float:
+    """Mean size (m / frame^3) of the third difference of joint positions over time, ``joints (B, T >= 4, J, 3)``:
+    how far a motion is from moving at constant acceleration, frame by frame (jitter shows here first)."""
+    if joints.dim() != 4 or joints.shape[-1] != 3 or joints.shape[1] < 4:
+        raise ValueError(f"jerk needs joints (B, T >= 4, J, 3), got {tuple(joints.shape)}")
+    d3 = joints[:, 3:] - 3 * joints[:, 2:-1] + 3 * joints[:, 1:-2] - joints[:, :-3]
+    return float(d3.norm(dim=-1).mean())
+
+
+def heading_changes_deg(rot6d_root: torch.Tensor) -> torch.Tensor:
+    """Per-frame change (degrees, >= 0) of the pelvis heading, ``(B, T, 6) -> (B, T-1)``; the heading is read
+    from the pelvis' left axis (``data_synth.frames.heading``), defined standing, seated and lying alike."""
+    import math
+
+    from data_synth.frames import heading
+
+    h = heading(rot6d_root)
+    d = h[:, 1:] - h[:, :-1]
+    return torch.rad2deg(torch.remainder(d + math.pi, 2 * math.pi) - math.pi).abs()
+
+
+def contact_foot_speed(joints: torch.Tensor, foot_contact: torch.Tensor, fps: int = 30) -> float:
+    """Mean horizontal speed (m/s) of each foot's ankle and toe over consecutive frames in which that foot is
+    labelled planted (``foot_contact (B, T, 2)`` bool, left / right). 0 when no foot is ever planted."""
+    from data_synth.stats import foot_skate as labelled
+
+    if foot_contact.shape != (*joints.shape[:2], 2):
+        raise ValueError(f"foot_contact must be (B, T, 2) = {(*joints.shape[:2], 2)}, got {tuple(foot_contact.shape)}")
+    return labelled(joints, foot_contact.bool(), fps)[0]
+
+
+def frame_jumps(joints: torch.Tensor) -> torch.Tensor:
+    """Every frame's largest joint displacement from the frame before (m), ``(B, T, J, 3) -> (B, T-1)``."""
+    return (joints[:, 1:] - joints[:, :-1]).norm(dim=-1).max(-1).values
+
+
+GLITCH_FACTOR = 3.0     # a frame whose largest joint jump is over this many times the data's p99 jump is a glitch
+
+
+def motion_quality(root, rot6d, foot_contact=None, jump_p99: float | None = None, fps: int = 30) -> dict:
+    """How a motion moves: ``root (B, T, 3)`` and ``rot6d (B, T, J, 6)`` (or one motion, ``(T, 3)``,
+    ``(T, J, 6)``), T >= 4.
+
+    - ``foot_skate``: mean horizontal speed (m/s) of the feet while low (the height rule of
+      :func:`foot_skate`: no labels needed);
+    - ``foot_skate_at_contacts``: the same speed at the frames ``foot_contact (B, T, 2)`` labels planted
+      (only when labels are given: for a reconstruction or a sample, the data's own labels);
+    - ``jerk``: :func:`jerk`;
+    - ``heading_p99_deg``: the 99th percentile of the pelvis' heading change per frame (degrees);
+    - ``frame_jump_max_m`` and, given the data's 99th-percentile frame jump ``jump_p99`` (m),
+      ``glitch_frames``: frames whose largest joint jump exceeds ``GLITCH_FACTOR * jump_p99``, and
+      ``frame_jump_ratio_max``: the largest jump over ``jump_p99``.
+    """
+    from data_synth.checks import check_motion
+
+    one = torch.as_tensor(root).dim() == 2
+    if one:
+        root, rot6d = torch.as_tensor(root)[None], torch.as_tensor(rot6d)[None]
+        if foot_contact is not None:
+            foot_contact = torch.as_tensor(foot_contact)[None]
+    root, rot6d = check_motion(root, rot6d, batched=True)
+    if root.shape[1] < 4:
+        raise ValueError(f"motion_quality needs at least 4 frames (jerk is a third difference), got {root.shape[1]}")
+    if jump_p99 is not None and not (isinstance(jump_p99, (int, float)) and 0 < jump_p99 < float("inf")):
+        raise ValueError(f"jump_p99 must be a positive number of metres, got {jump_p99!r}")
+    from .features import motion_joints
+
+    joints = motion_joints(root, rot6d)
+    out = dict(foot_skate=foot_skate(joints, fps))
+    if foot_contact is not None:
+        out["foot_skate_at_contacts"] = contact_foot_speed(joints, torch.as_tensor(foot_contact), fps)
+    out["jerk"] = jerk(joints)
+    out["heading_p99_deg"] = float(torch.quantile(heading_changes_deg(rot6d[:, :, 0]).flatten().double(), 0.99))
+    jumps = frame_jumps(joints)
+    out["frame_jump_max_m"] = float(jumps.max())
+    if jump_p99 is not None:
+        out["glitch_frames"] = int((jumps > GLITCH_FACTOR * jump_p99).sum())
+        out["frame_jump_ratio_max"] = float(jumps.max()) / jump_p99
+    return out
+
+
+def data_jump_p99(joints: torch.Tensor, every: int = 7) -> float:
+    """The 99th percentile (m) of per-joint frame-to-frame jumps in ``joints (B, T, J, 3)`` (every
+    ``every``-th value, for speed): the scale against which glitches are counted."""
+    return float(torch.quantile((joints[:, 1:] - joints[:, :-1]).norm(dim=-1).flatten()[::every].double(), 0.99))
+
+
+def beside_data(model: dict, data: dict, floor: float = 1e-3) -> dict:
+    """``model``'s :func:`motion_quality` figures with the data's on the same clips (``data_*``) and, for
+    jerk and heading (whose data values are not ~0), their ratios (``jerk_ratio``, ``heading_ratio``: 1 moves
+    as the data does). The foot speeds are not divided: the data's planted feet do not move at all."""
+    out = dict(model)
+    for k, v in data.items():
+        out[f"data_{k}"] = v
+    for k, name in (("jerk", "jerk_ratio"), ("heading_p99_deg", "heading_ratio")):
+        if k in model and k in data and data[k] > floor:
+            out[name] = model[k] / data[k]
+    return out

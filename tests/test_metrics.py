@@ -129,3 +129,76 @@ def test_foot_skate_known_answers():
     assert metrics.foot_skate(j) == 0.0
     with pytest.raises(ValueError, match="T >= 2"):
         metrics.foot_skate(j[:, :1])
+
+
+def standing(T: int, yaw=None):
+    """A motion of the rest pose standing on the floor (pelvis 0.98 m up), ``(1, T, 3)``, ``(1, T, 22, 6)``;
+    ``yaw (T,)`` turns the pelvis about z."""
+    from data_synth.rotations import matrix_to_rot6d, rot_z
+
+    root = torch.zeros(1, T, 3)
+    root[..., 2] = 0.98
+    R = torch.eye(3).expand(1, T, 22, 3, 3).clone()
+    if yaw is not None:
+        R[:, :, 0] = rot_z(torch.as_tensor(yaw, dtype=torch.float32))
+    return root, matrix_to_rot6d(R)
+
+
+def test_motion_quality_sliding_planted_feet_known_speed():
+    root, rot6d = standing(20)
+    q = metrics.motion_quality(root, rot6d, foot_contact=torch.ones(1, 20, 2, dtype=torch.bool))
+    assert q["foot_skate"] == pytest.approx(0.0, abs=1e-6) and q["foot_skate_at_contacts"] == pytest.approx(0.0, abs=1e-6)
+    root[..., 0] = torch.arange(20.0) * 0.01                                  # the whole body slides 1 cm a frame
+    q = metrics.motion_quality(root, rot6d, foot_contact=torch.ones(1, 20, 2, dtype=torch.bool))
+    assert q["foot_skate"] == pytest.approx(0.3, rel=1e-4)                   # the height rule: both feet low
+    assert q["foot_skate_at_contacts"] == pytest.approx(0.3, rel=1e-4)
+    contact = torch.zeros(1, 20, 2, dtype=torch.bool)                         # labelled in the air: nothing counts
+    assert metrics.motion_quality(root, rot6d, foot_contact=contact)["foot_skate_at_contacts"] == 0.0
+    assert q["jerk"] == pytest.approx(0.0, abs=1e-6)                          # constant velocity: no jerk
+    with pytest.raises(ValueError, match="foot_contact"):
+        metrics.motion_quality(root, rot6d, foot_contact=torch.ones(1, 19, 2, dtype=torch.bool))
+
+
+def test_motion_quality_jerk_of_a_cubic():
+    root, rot6d = standing(12)
+    a = 0.002
+    root[..., 0] = a * torch.arange(12.0) ** 3                                # x = a t^3: third difference 6a everywhere
+    assert metrics.motion_quality(root, rot6d)["jerk"] == pytest.approx(6 * a, rel=1e-3)
+    root[..., 0] = 0.05 * torch.arange(12.0) ** 2                             # a parabola: constant acceleration
+    assert metrics.motion_quality(root, rot6d)["jerk"] == pytest.approx(0.0, abs=2e-5)
+
+
+def test_motion_quality_counts_an_inserted_flip():
+    yaw = torch.linspace(0, 0.3, 30)                                          # a slow, smooth turn: 0.6 degrees a frame
+    root, rot6d = standing(30, yaw)
+    smooth = metrics.motion_quality(root, rot6d, jump_p99=0.02)
+    assert smooth["heading_p99_deg"] == pytest.approx(math.degrees(0.3 / 29), rel=1e-3)
+    assert smooth["glitch_frames"] == 0
+    yaw = yaw.clone()
+    yaw[15] += math.pi                                                        # the pelvis flips for one frame
+    root, rot6d = standing(30, yaw)
+    q = metrics.motion_quality(root, rot6d, jump_p99=0.02)
+    assert q["glitch_frames"] == 2                                            # into the flip and out of it
+    assert q["heading_p99_deg"] > 170
+    assert q["frame_jump_ratio_max"] > 3
+    one = metrics.motion_quality(root[0], rot6d[0], jump_p99=0.02)           # one motion without the batch axis
+    assert one["glitch_frames"] == 2
+
+
+def test_motion_quality_bad_input():
+    root, rot6d = standing(3)
+    with pytest.raises(ValueError, match="at least 4 frames"):
+        metrics.motion_quality(root, rot6d)
+    root, rot6d = standing(8)
+    with pytest.raises(ValueError, match="jump_p99"):
+        metrics.motion_quality(root, rot6d, jump_p99=0.0)
+    root[0, 3, 0] = math.nan
+    with pytest.raises(ValueError, match="NaN"):
+        metrics.motion_quality(root, rot6d)
+
+
+def test_beside_data_ratios():
+    out = metrics.beside_data(dict(jerk=0.02, heading_p99_deg=9.0, foot_skate=0.5),
+                              dict(jerk=0.01, heading_p99_deg=4.5, foot_skate=0.0))
+    assert out["jerk_ratio"] == pytest.approx(2.0) and out["heading_ratio"] == pytest.approx(2.0)
+    assert out["data_foot_skate"] == 0.0 and "foot_skate_ratio" not in out
