@@ -20,6 +20,7 @@ __all__ = [
     "rot_x",
     "rot_y",
     "rot_z",
+    "slerp",
 ]
 
 
@@ -133,3 +134,14 @@ def rot_y(angle) -> torch.Tensor:
 def rot_z(angle) -> torch.Tensor:
     """Rotation about +z (yaw, the world's up axis) by ``angle`` (radians)."""
     return _elementary(angle, 0, 1)
+
+
+def slerp(R0: torch.Tensor, R1: torch.Tensor, w) -> torch.Tensor:
+    """Rotations along the shortest arc from ``R0`` to ``R1`` (``(..., 3, 3)`` each) at fractions ``w``:
+    ``R0 exp(w log(R0^T R1))``. ``w`` is a number or a tensor that broadcasts against ``R0``'s leading
+    dimensions. Unlike an average of matrices or 6D vectors, every result is a rotation on the way, even
+    between rotations half a turn apart."""
+    _check_last(R0, (3, 3), "R0"), _check_last(R1, (3, 3), "R1")
+    rel = matrix_to_axis_angle(R0.transpose(-1, -2) @ R1)                       # (..., 3)
+    w = torch.as_tensor(w, dtype=rel.dtype, device=rel.device)
+    return R0 @ axis_angle_to_matrix(w[..., None] * rel)

@@ -22,11 +22,12 @@ from torch import nn
 
 from data_synth.checks import check_motion, check_sizes
 
-from .features import FEATURE_DIM, FRAMES_PER_STEP, Normalizer, features_to_motion, motion_to_features
+from .features import FEATURE_DIMS, FRAMES_PER_STEP, ROOTS, Normalizer, features_to_motion, motion_to_features
 from .quantizer import ProductQuantizer
 
 
 EDGES = ("replicate", "zeros")
+UPSAMPLES = ("transposed", "repeat_conv")
 
 
 @dataclass(frozen=True)
@@ -44,6 +45,15 @@ class VQConfig:
     # their final frames 3.84 -> 3.64 cm from the clips'; a training step 92.5 -> 93.6 ms (medians of 5 x 30 steps,
     # alternated). Checkpoints from before this field decode with "zeros"
     edge: str = "replicate"
+    # how the decoder turns each latent step into f frames: "transposed" (a transposed convolution, kernel ==
+    # stride == f: each of the f frames from its own weights, so neighbouring frames of one step can differ in
+    # ways neighbouring steps cannot, a period-f ripple) or "repeat_conv" (the step repeated f times, then a
+    # 3-tap convolution over frames: the usual remedy for such checkerboard artefacts, Odena et al. 2016).
+    # Checkpoints from before this field decode with "transposed"
+    upsample: str = "repeat_conv"
+    # the root's features (features.py): "heading" (its turn per frame and its lean apart) or "world" (the
+    # pelvis' rotation in the clip frame, as 6D). Checkpoints from before this field decode with "world"
+    root: str = "heading"
 
     def __post_init__(self):
         check_sizes("VQConfig", 1, width=self.width, groups=self.groups, code_dim=self.code_dim, downsample=self.downsample)
@@ -53,6 +63,10 @@ class VQConfig:
             raise ValueError(f"VQConfig.beta must be a number >= 0, got {self.beta!r}")
         if self.edge not in EDGES:
             raise ValueError(f"VQConfig.edge must be one of {', '.join(EDGES)}, got {self.edge!r}")
+        if self.root not in ROOTS:
+            raise ValueError(f"VQConfig.root must be one of {', '.join(ROOTS)}, got {self.root!r}")
+        if self.upsample not in UPSAMPLES:
+            raise ValueError(f"VQConfig.upsample must be one of {', '.join(UPSAMPLES)}, got {self.upsample!r}")
 
     @classmethod
     def tiny(cls) -> "VQConfig":
@@ -112,6 +126,19 @@ class TimeUpsample(nn.ConvTranspose1d):
         return (x @ w).reshape(B, Tp * f, self.out_channels) + self.bias
 
 
+class RepeatConvUpsample(nn.Module):
+    """Each step repeated ``factor`` times along time, then a 3-tap convolution over the frames, ``(B, T', C)
+    -> (B, T' f, C_out)``: every output frame is made by the same weights from its neighbourhood."""
+
+    def __init__(self, c_in, c_out, factor, edge: str = "replicate"):
+        super().__init__()
+        self.factor = factor
+        self.conv = TimeConv(c_in, c_out, 3, pad="same", edge=edge)
+
+    def forward(self, x):
+        return self.conv(torch.repeat_interleave(x, self.factor, dim=1))
+
+
 class ResBlock(nn.Module):
     def __init__(self, c, dilation, causal: bool, edge: str = "zeros"):
         super().__init__()
@@ -126,7 +153,7 @@ class CausalEncoder(nn.Module):
     def __init__(self, cfg: VQConfig):
         super().__init__()
         C = cfg.width
-        self.inp = TimeConv(FEATURE_DIM, C, 1)
+        self.inp = TimeConv(FEATURE_DIMS[cfg.root], C, 1)
         self.pre = nn.Sequential(*[ResBlock(C, 2 ** i, causal=True, edge=cfg.edge) for i in range(cfg.blocks)])
         # kernel == stride == f: latent step t reads exactly frames [t f, (t+1) f)
         self.down = TimeConv(C, C, cfg.downsample, stride=cfg.downsample)
@@ -144,9 +171,10 @@ class Decoder(nn.Module):
         C = cfg.width
         self.inp = TimeConv(cfg.groups * cfg.code_dim, C, 1)
         self.pre = nn.Sequential(*[ResBlock(C, 2 ** i, causal=False, edge=cfg.edge) for i in range(cfg.blocks)])
-        self.up = TimeUpsample(C, C, cfg.downsample)
+        self.up = (TimeUpsample(C, C, cfg.downsample) if cfg.upsample == "transposed"
+                   else RepeatConvUpsample(C, C, cfg.downsample, cfg.edge))
         self.post = nn.Sequential(*[ResBlock(C, 2 ** i, causal=False, edge=cfg.edge) for i in range(cfg.blocks + 1)])
-        self.out = TimeConv(C, FEATURE_DIM, 1)
+        self.out = TimeConv(C, FEATURE_DIMS[cfg.root], 1)
 
     def forward(self, z):                       # z: (B, T', G*D) -> (B, T, F)
         h = self.post(self.up(self.pre(self.inp(z))))
@@ -159,12 +187,24 @@ class MotionVQ(nn.Module):
     def __init__(self, cfg: VQConfig = VQConfig()):
         super().__init__()
         self.cfg = cfg
-        self.normalizer = Normalizer()
+        self.normalizer = Normalizer(FEATURE_DIMS[cfg.root])
         self.encoder = CausalEncoder(cfg)
         self.quantizer = ProductQuantizer(cfg.groups, cfg.codes, cfg.code_dim, beta=cfg.beta)
         self.decoder = Decoder(cfg)
 
     # --- features ---------------------------------------------------------------------------
+    @property
+    def feature_dim(self) -> int:
+        return FEATURE_DIMS[self.cfg.root]
+
+    def raw_features(self, root, rot6d):
+        """Unnormalised features ``(B, T, F)`` of a motion, in this model's layout (``VQConfig.root``)."""
+        return motion_to_features(root, rot6d, self.cfg.root)
+
+    def to_motion(self, x):
+        """Normalised features ``(B, T, F)`` -> motion ``root (B, T, 3)``, ``rot6d (B, T, J, 6)``."""
+        return features_to_motion(self.normalizer.inverse(x), root_rep=self.cfg.root)
+
     def features(self, root, rot6d):
         """Normalised features ``(B, T, F)`` of a motion, with input checks."""
         root, rot6d = check_motion(root, rot6d, batched=True)
@@ -174,11 +214,11 @@ class MotionVQ(nn.Module):
         if root.shape[1] < f or root.shape[1] % f:
             raise ValueError(f"clips must have a multiple of {f} frames (one latent step = {f} frames), "
                              f"got {root.shape[1]}")
-        return self.normalizer(motion_to_features(root, rot6d))
+        return self.normalizer(self.raw_features(root, rot6d))
 
     def _check_features(self, x):
-        if x.dim() != 3 or x.shape[-1] != FEATURE_DIM:
-            raise ValueError(f"features must be (B, T, {FEATURE_DIM}), got {tuple(x.shape)}")
+        if x.dim() != 3 or x.shape[-1] != self.feature_dim:
+            raise ValueError(f"features must be (B, T, {self.feature_dim}), got {tuple(x.shape)}")
         if not torch.isfinite(x).all():
             raise ValueError("features contain NaN or inf values")
         if x.shape[1] < self.cfg.downsample:
@@ -211,7 +251,7 @@ class MotionVQ(nn.Module):
     @torch.no_grad()
     def decode(self, idx):
         """Indices -> motion ``root (B, T, 3)``, ``rot6d (B, T, J, 6)``."""
-        return features_to_motion(self.normalizer.inverse(self.decode_features(idx)))
+        return self.to_motion(self.decode_features(idx))
 
     def factor(self, frames: int, steps: int) -> int:
         """Frames per latent step, derived from the shapes (and checked against the config)."""

@@ -80,7 +80,7 @@ def bench_vq(args) -> dict:
     from data_synth.dataset import load
 
     from .autoencoder import VQConfig
-    from .evaluate import reconstruction_at_interactions
+    from .evaluate import reconstruction_at_interactions, reconstruction_quality
     from .train_vq import VQTrainConfig, evaluate_vq, pretrained_vq
 
     ds = load(args.data)
@@ -98,6 +98,9 @@ def bench_vq(args) -> dict:
                 batch_size=train.batch_size, interaction_weight=train.interaction_weight,
                 # the test sit / lie clips rebuilt: the ceiling under the GPTs' target error and contact
                 test_interactions=reconstruction_at_interactions(model, ds),
+                # how the reconstructions of the test clips move, beside the clips themselves
+                recon_quality=reconstruction_quality(model, ds),
+                loss_weights=train.weights,
                 threads=torch.get_num_threads(), checkpoint=info["path"])
 
 
@@ -217,6 +220,8 @@ def bench_gpt(args) -> dict:
                          **condition_following(gpt, vq, ds, seed=args.seed),
                          train_seconds=info["train_seconds"], eval_seconds=time.perf_counter() - t0, **speed)
     loco, inter = res["locomotion"], res["interaction"]
+    # how each model's samples move, on the clips it is for (locomotion: walks; interaction: sit / lie)
+    quality = dict(locomotion=loco["quality"]["by_kind"]["walk"], interaction=inter["quality"]["by_kind"]["sit_lie"])
     r = lambda v: round(v, 4) if isinstance(v, float) else v
     return dict(train_seconds=round(seconds, 2),
                 train_clips_per_s=round(sum(steps_of.values()) * train.batch_size / seconds, 1),
@@ -233,6 +238,7 @@ def bench_gpt(args) -> dict:
                 target_follow_slope=r(inter["target_follow_slope"]), target_follow_lateral_cm=r(inter["target_follow_lateral_cm"]),
                 target_follow_slope_by_start=inter["target_follow_slope_by_start"],
                 goal_follow_slope=r(loco["goal_follow_slope"]), goal_follow_lateral_cm=r(loco["goal_follow_lateral_cm"]),
+                sample_quality=quality,
                 locomotion={k: r(v) for k, v in loco.items()}, interaction={k: r(v) for k, v in inter.items()},
                 steps=steps_of, test_clips=len(test_idx), vq_checkpoint=vinfo["path"])
 
@@ -316,7 +322,8 @@ def bench_long(args) -> dict:
         n_segments += len(rep["segments"])
         runs.append(dict(commands=commands, seed=seed, scene_id=scene.id, seam_jump_ratio=rep["seam_jump_ratio"],
                          frame_jump_ratio_max=rep["frame_jump_ratio_max"], jump_frames_over_3x=rep["jump_frames_over_3x"],
-                         frames=rep["frames"],
+                         frames=rep["frames"], foot_skate=rep["foot_skate"], jerk_ratio=rep["jerk_ratio"],
+                         heading_ratio=rep["quality"].get("heading_ratio"),
                          contact=rep["contact"], noncollision=rep["noncollision"], segments=len(rep["segments"])))
     if not runs:
         raise ValueError("no test room can carry out any of the command lists")
@@ -334,6 +341,10 @@ def bench_long(args) -> dict:
                 seam_jump_ratio_max=max(r["seam_jump_ratio"] for r in runs),
                 frame_jump_ratio_max=max(r["frame_jump_ratio_max"] for r in runs),
                 jump_frames_over_3x=sum(r["jump_frames_over_3x"] for r in runs), frames=sum(r["frames"] for r in runs),
+                # how the chains move, frame-weighted over the lists, beside the dataset's test clips
+                foot_skate=round(sum(r["foot_skate"] * r["frames"] for r in runs) / sum(r["frames"] for r in runs), 4),
+                jerk_ratio=round(sum(r["jerk_ratio"] * r["frames"] for r in runs) / sum(r["frames"] for r in runs), 3),
+                heading_ratio_max=max(r["heading_ratio"] for r in runs),
                 contact=round(statistics.mean(contacts), 3) if contacts else None,
                 # the lists' shares above weigh a list of one interaction like one of three; pooled, every segment alike
                 interactions=len(touched), contact_segments=round(sum(touched) / len(touched), 3) if touched else None,

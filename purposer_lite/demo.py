@@ -35,8 +35,16 @@ DEFAULT_COMMANDS = "sit:chair,sit:couch,lie:couch"   # Figure 1's 'sit on table,
 
 def frame_jump_p99(ds) -> float:
     """The dataset's 99th-percentile per-joint frame-to-frame jump (metres)."""
-    j = ds.train["joints"]
-    return float(torch.quantile((j[:, 1:] - j[:, :-1]).norm(dim=-1).flatten()[::7], 0.99))
+    return metrics.data_jump_p99(ds.train["joints"])
+
+
+def data_quality(ds) -> dict:
+    """:func:`metrics.motion_quality` of the dataset's test clips, every kind together: what a long motion,
+    which walks, sits and lies, is compared to (computed once per dataset object)."""
+    if getattr(ds, "_quality", None) is None:
+        d = ds.test
+        ds._quality = metrics.motion_quality(d["root"], d["rot6d"], jump_p99=frame_jump_p99(ds))
+    return ds._quality
 
 
 def pick_scene(ds, commands, seed):
@@ -93,7 +101,10 @@ def motion_report(ds, scene, motion) -> dict:
         rec["samples"] = s.samples
         segs.append(rec)
     inter = [s for s in segs if "contact_002" in s]
+    q = metrics.beside_data(metrics.motion_quality(motion.root, motion.rot6d, jump_p99=p99), data_quality(ds))
+    quality = {k: round(v, 5) if isinstance(v, float) else v for k, v in q.items()}
     return dict(frames=len(motion.root), seconds_of_motion=round(len(motion.root) / 30, 2),
+                foot_skate=quality["foot_skate"], jerk_ratio=quality.get("jerk_ratio"), quality=quality,
                 seam_jump_cm=round(100 * max(seam), 3) if seam else 0.0,
                 seam_jumps_cm=[round(100 * v, 3) for v in seam],
                 dataset_p99_jump_cm=round(100 * p99, 3),

@@ -78,6 +78,42 @@ def reconstruction_at_interactions(vq: MotionVQ, ds, split: str = "test") -> dic
     return out
 
 
+QUALITY_KINDS = {"walk": ("walk",), "sit_lie": CONTACT_ACTIONS}
+
+
+def quality_beside_data(root, rot6d, data: dict, jump_p99: float, labels: bool = True, kinds: bool = True) -> dict:
+    """:func:`metrics.motion_quality` of motions ``root (B, T, 3)``, ``rot6d (B, T, J, 6)`` made for the clips
+    of ``data`` (motion b for clip b), beside the same figures of those clips themselves
+    (:func:`metrics.beside_data`): ``jerk_ratio`` and ``heading_ratio`` are 1 for motion that moves as the
+    data does. ``labels``: also the foot speed at the clips' own planted-foot frames (a reconstruction or a
+    sample that keeps the clip's timing). ``kinds``: the same under ``by_kind`` for the walk and the sit /
+    lie clips."""
+    def one(sel):
+        fc = data["foot_contact"][sel] if labels else None
+        model = metrics.motion_quality(root[sel], rot6d[sel], fc, jump_p99)
+        own = metrics.motion_quality(data["root"][sel], data["rot6d"][sel], fc, jump_p99)
+        return {k: round(v, 5) if isinstance(v, float) else v for k, v in metrics.beside_data(model, own).items()}
+
+    out = one(torch.arange(len(root)))
+    out["clips"] = len(root)
+    if kinds:
+        out["by_kind"] = {}
+        for name, acts in QUALITY_KINDS.items():
+            sel = clips_of(data, acts).nonzero().flatten()
+            if len(sel):
+                out["by_kind"][name] = dict(one(sel), clips=len(sel))
+    return out
+
+
+@torch.no_grad()
+def reconstruction_quality(vq: MotionVQ, ds, split: str = "test") -> dict:
+    """How the auto-encoder's reconstructions of a split's clips move, beside the clips themselves
+    (:func:`quality_beside_data`; glitches against the train split's 99th-percentile frame jump)."""
+    data = ds.splits[split]
+    root, rot6d = decode(vq, encode_split(vq, data))
+    return quality_beside_data(root, rot6d, data, metrics.data_jump_p99(ds.train["joints"]))
+
+
 def bodies(root: torch.Tensor, rot6d: torch.Tensor):
     """Joints ``(..., T, J, 3)`` and markers ``(..., T, M, 3)`` of motions."""
     from data_synth.body_surface import markers
@@ -178,6 +214,8 @@ def evaluate_gpt(gpt: PurposerGPT, vq: MotionVQ, ds, split: str = "test", first_
     root, rot6d = decode(vq, smp)
     recon = decode(vq, idx)[1] if prior is not None else None
     out.update(motion_metrics(ds, split, data, root, rot6d, cond.path, prior, recon))
+    # how the samples move, beside the clips they were made for (their timing differs: no contact labels)
+    out["quality"] = quality_beside_data(root, rot6d, data, metrics.data_jump_p99(ds.train["joints"]), labels=False)
     # diversity: K samples with exactly the same inputs
     apd_cases = min(apd_cases, len(idx))
     cases = torch.linspace(0, len(idx) - 1, apd_cases).round().long()

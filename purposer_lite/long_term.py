@@ -35,7 +35,7 @@ from data_synth.dataset import DatasetConfig, scene_crop
 from data_synth.frames import frame_of, motion_to_clip, world_to_clip
 from data_synth.furniture import AFFORDANCES, LABELS
 from data_synth.navigation import OccupancyGrid, PathError, resample_path
-from data_synth.rotations import matrix_to_rot6d, rot6d_to_matrix
+from data_synth.rotations import matrix_to_rot6d, rot6d_to_matrix, slerp
 
 from . import metrics
 from .conditioning import TARGET_DIM, Conditions, with_target_codes
@@ -289,12 +289,13 @@ class Planner:
     @staticmethod
     def append(motion, r, q, seg: Segment, blend: int = 4):
         """Append a clip's new frames; the first ``blend`` rotations cross-fade from the last pose so far
-        (the decoder reproduces the observed frames only approximately; 6D averages stay rotations)."""
+        (the decoder reproduces the observed frames only approximately) along the shortest arc between the
+        two (``slerp``: an average of 6D vectors half a turn apart would be no rotation at all)."""
         w = torch.arange(1, blend + 1, dtype=torch.float32) / (blend + 1)
         n = min(blend, len(r))
         q = q.clone()
-        last_q = matrix_to_rot6d(rot6d_to_matrix(motion.rot6d[-1]))
-        q[:n] = matrix_to_rot6d(rot6d_to_matrix((1 - w[:n, None, None]) * last_q + w[:n, None, None] * q[:n]))
+        last = rot6d_to_matrix(motion.rot6d[-1]).expand(n, -1, -1, -1)
+        q[:n] = matrix_to_rot6d(slerp(last, rot6d_to_matrix(q[:n]), w[:n, None]))
         seg.start = len(motion.root)
         motion.seams.append(seg.start)
         motion.root, motion.rot6d = torch.cat([motion.root, r]), torch.cat([motion.rot6d, q])

@@ -51,17 +51,22 @@ def efficiency(flops_per_step: int, steps: int, seconds: float, peak_gflops: flo
                 matmul_peak_gflops=round(peak_gflops, 2), mfu=round(achieved / peak_gflops, 4))
 
 
-def vq_step(model, split: dict, batch_size: int, w_pos: float = 20.0):
+def vq_step(model, split: dict, batch_size: int, weights: dict | None = None):
     """One training step of the auto-encoder on the first ``batch_size`` clips (no optimiser): a callable."""
-    from .features import motion_to_features
     from .train_vq import vq_losses
 
     dev = next(model.parameters()).device
-    x = model.normalizer(motion_to_features(split["root"][:batch_size], split["rot6d"][:batch_size]).to(dev))
+    x = model.normalizer(model.raw_features(split["root"][:batch_size], split["rot6d"][:batch_size]).to(dev))
     root, joints = split["root"][:batch_size].to(dev), split["joints"][:batch_size].to(dev)
+    contact = split["foot_contact"][:batch_size].to(dev).bool() if "foot_contact" in split else None
+    if weights is None:
+        from .train_vq import VQTrainConfig
+        weights = VQTrainConfig().weights
+    if contact is None:
+        weights = dict(weights, w_foot=0.0)
 
     def step():
-        losses, _ = vq_losses(model, x, root, joints, w_pos)
+        losses, _ = vq_losses(model, x, root, joints, contact=contact, **weights)
         losses["loss"].backward()
     return step
 

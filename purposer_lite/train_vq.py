@@ -4,7 +4,16 @@ Batches are drawn at random, sit and lie clips ``VQTrainConfig.interaction_weigh
 Loss = feature MSE (normalised 6D rotations, root height and velocity)
      + w_pos * L1 of the integrated root translation (metres)
      + w_pos * L1 of the FK joint positions (metres)
+     + w_vel * L1 of the joints' frame-to-frame velocities (metres per frame)
+     + w_acc * L1 of their accelerations (metres per frame^2)
+     + w_foot * the horizontal speed of each foot at the frames its label says planted (metres per frame)
      + the quantizer's codebook + beta * commitment terms.
+
+A reconstruction can be close frame by frame and still move badly: an error that alternates from frame
+to frame costs little position but is jitter (a third difference amplifies it eightfold), and a planted
+foot that wanders by a centimetre a frame slides at walking pace. The velocity and acceleration terms
+penalise motion unlike the data's; the foot term (T2M-GPT and MDM use the like) holds the planted feet
+still, where the data's own labels say so (``foot_contact``).
 """
 from __future__ import annotations
 
@@ -18,7 +27,7 @@ from . import distributed
 from .autoencoder import MotionVQ, VQConfig
 from .checkpoint import CheckpointError, load_checkpoint, load_state
 from .training import budget, default_device, one_cycle, train_or_load
-from .features import features_to_motion, motion_joints, motion_to_features
+from .features import motion_joints
 from .quantizer import ProductQuantizer
 
 
@@ -28,6 +37,9 @@ class VQTrainConfig:
     batch_size: int = 32
     lr: float = 3e-3
     w_pos: float = 20.0
+    w_vel: float = 50.0         # the velocity, acceleration and planted-foot terms (module docstring)
+    w_acc: float = 50.0
+    w_foot: float = 50.0
     reset_every: int = 50       # dead-code reset period (steps); 0 disables
     seed: int = 0
     # sit and lie clips are drawn this many times as often as the others: their last frames are what contact
@@ -44,6 +56,14 @@ class VQTrainConfig:
         w = self.interaction_weight
         if isinstance(w, bool) or not isinstance(w, (int, float)) or not 0 < w < float("inf"):
             raise ValueError(f"VQTrainConfig.interaction_weight must be a positive number, got {w!r}")
+        for k in ("w_pos", "w_vel", "w_acc", "w_foot"):
+            v = getattr(self, k)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < float("inf"):
+                raise ValueError(f"VQTrainConfig.{k} must be a number >= 0, got {v!r}")
+
+    @property
+    def weights(self) -> dict:
+        return dict(w_pos=self.w_pos, w_vel=self.w_vel, w_acc=self.w_acc, w_foot=self.w_foot)
 
 
 def clip_weights(split: dict, interaction_weight: float) -> torch.Tensor | None:
@@ -59,13 +79,40 @@ def clip_weights(split: dict, interaction_weight: float) -> torch.Tensor | None:
     return torch.where(inter, float(interaction_weight), 1.0)
 
 
-def vq_losses(model: MotionVQ, x, root, joints, w_pos: float):
+def planted_foot_speed(joints: torch.Tensor, contact: torch.Tensor) -> torch.Tensor:
+    """Mean horizontal displacement per frame (m) of each foot's ankle and toe between consecutive frames
+    in which ``contact (B, T, 2)`` says that foot is planted (0 when none is): differentiable."""
+    from data_synth.stats import FOOT_JOINTS
+
+    total, count = joints.new_zeros(()), 0
+    for side, ids in enumerate(FOOT_JOINTS):
+        both = (contact[:, 1:, side] & contact[:, :-1, side]).float()                  # (B, T-1)
+        step = (joints[:, 1:, list(ids), :2] - joints[:, :-1, list(ids), :2]).norm(dim=-1)  # (B, T-1, 2)
+        total = total + (step * both[..., None]).sum()
+        count = count + both.sum() * len(ids)
+    return total / torch.clamp(torch.as_tensor(count, dtype=joints.dtype), min=1.0)
+
+
+def vq_losses(model: MotionVQ, x, root, joints, w_pos: float, w_vel: float = 0.0, w_acc: float = 0.0,
+              w_foot: float = 0.0, contact=None):
+    """The training loss of a batch (module docstring) and its parts; ``contact (B, T, 2)``: the feet's
+    planted labels, needed when ``w_foot > 0``."""
     x_hat, idx, vq = model(x)
-    root_hat, rot_hat = features_to_motion(model.normalizer.inverse(x_hat))
+    root_hat, rot_hat = model.to_motion(x_hat)
     joints_hat = motion_joints(root_hat, rot_hat)
     rec = torch.mean((x_hat - x) ** 2)
     pos = torch.mean(torch.abs(root_hat - root)) + torch.mean(torch.abs(joints_hat - joints))
-    return dict(loss=rec + w_pos * pos + vq, rec=rec, pos=pos, vq=vq), idx
+    dv_hat, dv = joints_hat[:, 1:] - joints_hat[:, :-1], joints[:, 1:] - joints[:, :-1]
+    vel = torch.mean(torch.abs(dv_hat - dv))
+    acc = torch.mean(torch.abs((dv_hat[:, 1:] - dv_hat[:, :-1]) - (dv[:, 1:] - dv[:, :-1])))
+    loss = rec + w_pos * pos + w_vel * vel + w_acc * acc + vq
+    out = dict(rec=rec, pos=pos, vel=vel, acc=acc, vq=vq)
+    if w_foot:
+        if contact is None:
+            raise ValueError("w_foot > 0 needs the feet's contact labels (the split's foot_contact)")
+        out["foot"] = planted_foot_speed(joints_hat, contact)
+        loss = loss + w_foot * out["foot"]
+    return dict(loss=loss, **out), idx
 
 
 def decay_groups(model: MotionVQ, weight_decay: float) -> list:
@@ -84,12 +131,12 @@ def decay_groups(model: MotionVQ, weight_decay: float) -> list:
 class _Loss(torch.nn.Module):
     """The training loss as a module's forward, so that DDP can wrap it."""
 
-    def __init__(self, model: MotionVQ, w_pos: float):
+    def __init__(self, model: MotionVQ, weights: dict):
         super().__init__()
-        self.model, self.w_pos = model, w_pos
+        self.model, self.weights = model, weights
 
-    def forward(self, x, root, joints):
-        return vq_losses(self.model, x, root, joints, self.w_pos)[0]
+    def forward(self, x, root, joints, contact):
+        return vq_losses(self.model, x, root, joints, contact=contact, **self.weights)[0]
 
 
 def train_vq(model: MotionVQ, split: dict, cfg: VQTrainConfig | None = None, device=None, on_step=None,
@@ -106,16 +153,22 @@ def train_vq(model: MotionVQ, split: dict, cfg: VQTrainConfig | None = None, dev
         raise ValueError(f"weight_decay must be a number >= 0, got {weight_decay!r}")
     device = torch.device(device) if device is not None else default_device()
     torch.manual_seed(cfg.seed)
-    feats = motion_to_features(split["root"], split["rot6d"])
+    feats = model.raw_features(split["root"], split["rot6d"])
     if fit_normalizer:
         model.normalizer.fit(feats)
     model.to(device).train()
     x_all, root_all, joints_all = model.normalizer(feats.to(device)), split["root"].to(device), split["joints"].to(device)
+    if "foot_contact" in split:
+        contact_all = split["foot_contact"].to(device).bool()
+    elif cfg.w_foot:
+        raise ValueError("VQTrainConfig.w_foot > 0 needs the split's foot_contact labels")
+    else:
+        contact_all = torch.zeros(*root_all.shape[:2], 2, dtype=torch.bool, device=device)
     opt = torch.optim.AdamW(decay_groups(model, float(weight_decay)), lr=cfg.lr)
     sched = one_cycle(opt, cfg.lr, cfg.steps, warmup=0.1)
     g = torch.Generator().manual_seed(cfg.seed)
     world = distributed.world()             # several processes: each takes its shard of the global batch
-    loss_fn = world.wrap(_Loss(model, cfg.w_pos), device)
+    loss_fn = world.wrap(_Loss(model, cfg.weights), device)
     weights = clip_weights(split, cfg.interaction_weight)
     draw = ((lambda: torch.randint(len(x_all), (cfg.batch_size,), generator=g)) if weights is None else
             (lambda: torch.multinomial(weights, cfg.batch_size, replacement=True, generator=g)))
@@ -124,7 +177,7 @@ def train_vq(model: MotionVQ, split: dict, cfg: VQTrainConfig | None = None, dev
     bar = tqdm(range(cfg.steps), desc="auto-encoder", disable=not (progress and world.main), mininterval=1.0)
     for step in bar:
         b = world.shard(draw()).to(device)
-        losses = loss_fn(x_all[b], root_all[b], joints_all[b])
+        losses = loss_fn(x_all[b], root_all[b], joints_all[b], contact_all[b])
         opt.zero_grad(set_to_none=True)
         losses["loss"].backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -157,7 +210,7 @@ def evaluate_vq(model: MotionVQ, split: dict, batch_size: int = 256) -> dict:
         root, rot6d, joints = (split[k][s:s + batch_size].to(dev) for k in ("root", "rot6d", "joints"))
         x = model.features(root, rot6d)
         x_hat, idx, _ = model(x)
-        root_hat, rot_hat = features_to_motion(model.normalizer.inverse(x_hat))
+        root_hat, rot_hat = model.to_motion(x_hat)
         j_hat = motion_joints(root_hat, rot_hat)
         d = (j_hat - joints).norm(dim=-1)                        # (B, T, J)
         err_j += float(d.mean(dim=(1, 2)).sum())
@@ -213,7 +266,9 @@ def finetune_vq(model: MotionVQ, split: dict, steps: int | None = None, lr: floa
 def load_vq(path, config: VQConfig | None = None) -> MotionVQ:
     """Rebuild an auto-encoder from its checkpoint alone (or check it against ``config``)."""
     # a checkpoint from before VQConfig.edge was trained with zero padding
-    blob = load_checkpoint(path, "vq", None if config is None else config.to_dict(), defaults={"edge": "zeros"})
+    # one from before VQConfig.upsample with the transposed convolution, one from before VQConfig.root in "world"
+    blob = load_checkpoint(path, "vq", None if config is None else config.to_dict(),
+                           defaults={"edge": "zeros", "upsample": "transposed", "root": "world"})
     try:
         cfg = VQConfig(**blob["config"])
     except TypeError as e:

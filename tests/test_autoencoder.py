@@ -18,13 +18,20 @@ def motion(debug_dataset, n=4, frames=64):
     return d["root"][:n, :frames], d["rot6d"][:n, :frames]
 
 
-def test_features_round_trip(debug_dataset):
+@pytest.mark.parametrize("root_rep", ["heading", "world"])
+def test_features_round_trip(debug_dataset, root_rep):
+    from purposer_lite.features import FEATURE_DIMS
+
     root, rot = motion(debug_dataset)
-    f = motion_to_features(root, rot)
-    assert f.shape == (4, 64, FEATURE_DIM)
-    r2, q2 = features_to_motion(f)
-    assert torch.allclose(r2, root, atol=1e-5) and torch.equal(q2, rot)
-    n = Normalizer().fit(f)
+    f = motion_to_features(root, rot, root_rep)
+    assert f.shape == (4, 64, FEATURE_DIMS[root_rep])
+    r2, q2 = features_to_motion(f, root_rep=root_rep)
+    assert torch.allclose(r2, root, atol=1e-5) and torch.allclose(q2, rot, atol=1e-5)
+    if root_rep == "world":
+        assert torch.equal(q2, rot)
+    with pytest.raises(ValueError, match="channels"):
+        features_to_motion(f[..., :-1], root_rep=root_rep)
+    n = Normalizer(f.shape[-1]).fit(f)
     assert torch.allclose(n.inverse(n(f)), f, atol=1e-5)
     assert (n.std > 0).all()   # constant dimensions get std 1, not 0
 
@@ -183,10 +190,33 @@ def test_bad_feature_input():
         m.decode(torch.full((1, 4, SMALL.groups), SMALL.codes))
 
 
+def test_averaged_turns_keep_the_pelvis_upright():
+    """Why the "heading" layout: a left and a right quarter turn, averaged as features (what a regressing decoder
+    or independently sampled codebooks do when unsure), leave the pelvis upright and facing ahead; averaged as
+    clip-frame 6D, the pelvis' forward axis is left to its vertical noise: it flips."""
+    import math
+
+    from data_synth.rotations import matrix_to_rot6d, rot6d_to_matrix, rot_x, rot_z
+
+    def turning(sign):
+        yaw = sign * torch.linspace(0, math.pi / 2 * 1.02, 8)                  # just past a quarter turn either way
+        R = torch.eye(3).expand(1, 8, 22, 3, 3).clone()
+        R[0, :, 0] = rot_z(yaw) @ rot_x(torch.tensor(0.05))                  # a slight roll, as bodies have
+        root = torch.zeros(1, 8, 3)
+        root[..., 2] = 0.98
+        return root, matrix_to_rot6d(R)
+
+    for rep, upright in (("heading", True), ("world", False)):
+        mean = (motion_to_features(*turning(1), rep) + motion_to_features(*turning(-1), rep)) / 2
+        _, q = features_to_motion(mean, root_rep=rep)
+        up = rot6d_to_matrix(q[0, -1, 0])[2, 2]                               # the pelvis' up axis, z part
+        assert (float(up) > 0.9) == upright, (rep, float(up))
+
+
 def test_checkpoint_round_trip_and_mismatch(tmp_path, debug_dataset):
     torch.manual_seed(0)
     m = MotionVQ(SMALL).eval()
-    m.normalizer.fit(motion_to_features(*motion(debug_dataset)))
+    m.normalizer.fit(m.raw_features(*motion(debug_dataset)))
     path = save_checkpoint(tmp_path / "vq.pt", "vq", SMALL.to_dict(), m)
     assert not list(tmp_path.glob("*.tmp*"))
     again = load_vq(path)
@@ -201,6 +231,14 @@ def test_checkpoint_round_trip_and_mismatch(tmp_path, debug_dataset):
     assert load_vq(path_old).cfg.edge == "zeros"
     assert torch.equal(load_vq(path_old).decode_features(idx), old.decode_features(idx))
     assert load_vq(path_old, replace(SMALL, edge="zeros")).cfg.edge == "zeros"      # checked against its config
+    # one from before VQConfig.upsample and VQConfig.root: a transposed convolution and the pelvis in 6D
+    older = MotionVQ(replace(SMALL, edge="zeros", upsample="transposed", root="world")).eval()
+    older.normalizer.fit(older.raw_features(*motion(debug_dataset)))
+    older_cfg = {k: v for k, v in SMALL.to_dict().items() if k not in ("edge", "upsample", "root")}
+    path_older = save_checkpoint(tmp_path / "vq_older.pt", "vq", older_cfg, older)
+    back = load_vq(path_older)
+    assert (back.cfg.edge, back.cfg.upsample, back.cfg.root) == ("zeros", "transposed", "world")
+    assert torch.equal(back.decode(older.encode(root, rot))[1], older.decode(older.encode(root, rot))[1])
     with pytest.raises(CheckpointError, match="another config.*edge"):
         load_vq(path_old, SMALL)
     with pytest.raises(CheckpointError, match="another config.*groups"):
@@ -278,3 +316,56 @@ def test_interaction_clips_drawn_more_often(debug_dataset):
     for bad in (0, -1.0, float("nan"), True):
         with pytest.raises(ValueError, match="interaction_weight must be a positive number"):
             VQTrainConfig(interaction_weight=bad)
+
+
+def test_planted_foot_speed_known_answer():
+    from data_synth.stats import FOOT_JOINTS
+    from purposer_lite.train_vq import planted_foot_speed
+
+    j = torch.zeros(2, 6, 22, 3)
+    ankle, toe = FOOT_JOINTS[0]
+    j[0, :, [ankle, toe], 0] = torch.arange(6.0)[:, None] * 0.01          # the left foot slides 1 cm a frame
+    j[0, :, [ankle, toe], 2] = torch.arange(6.0)[:, None]                 # vertical motion does not count
+    contact = torch.zeros(2, 6, 2, dtype=torch.bool)
+    assert float(planted_foot_speed(j, contact)) == 0.0                   # nothing planted: nothing to hold
+    contact[0, :, 0] = True
+    assert float(planted_foot_speed(j, contact)) == pytest.approx(0.01, rel=1e-5)
+    contact[1, :, 1] = True                                               # a still right foot in clip 1 halves it
+    assert float(planted_foot_speed(j, contact)) == pytest.approx(0.005, rel=1e-5)
+
+
+def test_motion_terms_of_the_loss(debug_dataset):
+    """The velocity, acceleration and planted-foot terms are 0 for a perfect reconstruction and grow with
+    jitter; w_foot needs labels."""
+    from purposer_lite.train_vq import vq_losses
+
+    torch.manual_seed(0)
+    d = {k: debug_dataset.train[k][:4, :32] for k in ("root", "rot6d", "joints", "foot_contact")}
+    m = MotionVQ(SMALL).eval()
+    m.normalizer.fit(m.raw_features(d["root"], d["rot6d"]))
+    x = m.features(d["root"], d["rot6d"])
+    w = dict(w_pos=1.0, w_vel=1.0, w_acc=1.0, w_foot=1.0)
+    losses, _ = vq_losses(m, x, d["root"], d["joints"], contact=d["foot_contact"], **w)
+    assert {"vel", "acc", "foot"} <= set(losses) and all(torch.isfinite(v) for v in losses.values())
+    # against itself: the decoded motion's own joints as the target leave no velocity or acceleration error
+    from purposer_lite.features import motion_joints
+    with torch.no_grad():
+        r, q = m.to_motion(m(x)[0])
+        jj = motion_joints(r, q)
+        self_l, _ = vq_losses(m, x, r, jj, contact=d["foot_contact"], **w)
+    assert float(self_l["vel"]) < 1e-5 and float(self_l["acc"]) < 1e-5
+    jitter = jj.clone()
+    jitter[:, ::2, :, 0] += 0.01                                             # every other frame 1 cm off along x
+    with torch.no_grad():
+        j_l, _ = vq_losses(m, x, r, jitter, contact=d["foot_contact"], **w)
+    assert float(j_l["vel"]) == pytest.approx(0.01 / 3, rel=1e-3)           # L1 over x, y, z: one coordinate off
+    assert float(j_l["acc"]) == pytest.approx(0.02 / 3, rel=1e-3)           # the second difference doubles it
+    with pytest.raises(ValueError, match="foot_contact|contact labels"):
+        vq_losses(m, x, d["root"], d["joints"], **w)
+
+
+def test_bad_loss_weights():
+    with pytest.raises(ValueError, match="w_vel"):
+        VQTrainConfig(w_vel=-1.0)
+    with pytest.raises(ValueError, match="w_foot"):
+        VQTrainConfig(w_foot=float("nan"))

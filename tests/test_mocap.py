@@ -34,12 +34,11 @@ def tripled_take(path, clip):
 def small_vq(seed=0, fit_on=None):
     """A small auto-encoder with weights drawn from ``seed``, its normaliser fitted on the split ``fit_on``."""
     from purposer_lite.autoencoder import MotionVQ, VQConfig
-    from purposer_lite.features import motion_to_features
 
     torch.manual_seed(seed)
     vq = MotionVQ(VQConfig(width=16, blocks=1, groups=2, codes=8, code_dim=4))
     if fit_on is not None:
-        vq.normalizer.fit(motion_to_features(fit_on["root"], fit_on["rot6d"]))
+        vq.normalizer.fit(vq.raw_features(fit_on["root"], fit_on["rot6d"]))
     return vq
 
 

@@ -52,3 +52,15 @@ def test_batched_shapes():
 def test_bad_shapes_raise(fn, bad):
     with pytest.raises(ValueError, match="trailing shape"):
         fn(bad)
+
+
+def test_slerp_stays_on_the_shortest_arc():
+    import math
+
+    from data_synth.rotations import rot_z, slerp
+
+    a, b = rot_z(torch.tensor(0.2)), rot_z(torch.tensor(0.2 + 0.9 * math.pi))      # almost half a turn apart
+    mid = slerp(a, b, torch.tensor([0.0, 0.5, 1.0]))
+    assert torch.allclose(mid[0], a, atol=1e-5) and torch.allclose(mid[2], b, atol=1e-5)
+    assert torch.allclose(mid[1], rot_z(torch.tensor(0.2 + 0.45 * math.pi)), atol=1e-5)
+    assert torch.allclose(mid[1] @ mid[1].transpose(-1, -2), torch.eye(3), atol=1e-5)   # a rotation, unlike (a + b) / 2
