@@ -47,6 +47,22 @@ def _by_start(g) -> str:
     return "; by how far each clip's end lies from its start: " + ", ".join(parts)
 
 
+def _quality_table(title: str, q: dict, labels: bool = False) -> str:
+    """A ``motion_quality``-beside-data dict (with ``by_kind``) as a table: the model's figure and the data's."""
+    keys = [("foot_skate_at_contacts", "foot speed at the data's planted-foot frames (m/s)")] if labels else []
+    keys += [("foot_skate", "foot speed while low, the height rule (m/s)"), ("jerk", "jerk (m / frame^3)"),
+             ("heading_p99_deg", "pelvis heading change per frame, p99 (deg)"), ("glitch_frames", "glitch frames")]
+    kinds = [("all", q)] + list(q.get("by_kind", {}).items())
+    head = "| figure | " + " | ".join(f"{k}: model | data" for k, _ in kinds) + " |"
+    rows = [title + ":\n", head, "|---|" + "---|---|" * len(kinds)]
+    for k, label in keys:
+        rows.append(f"| {label} | " + " | ".join(f"{_f(d.get(k), 4)} | {_f(d.get('data_' + k), 4)}" for _, d in kinds) + " |")
+    for k, label in (("jerk_ratio", "jerk ratio"), ("heading_ratio", "heading ratio")):
+        rows.append(f"| {label} | " + " | ".join(f"{_f(d.get(k), 2)} | 1" for _, d in kinds) + " |")
+    rows.append("| clips | " + " | ".join(f"{d.get('clips')} | " for _, d in kinds) + " |")
+    return "\n".join(rows) + "\n"
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--commit", required=True, help="the commit the figures were measured on")
@@ -92,7 +108,28 @@ def main(argv=None) -> int:
                        f"object {ti['contact_002']:.3f} (sit {ti.get('contact_002_sit', float('nan')):.3f}, lie "
                        f"{ti.get('contact_002_lie', float('nan')):.3f}); sit / lie clips drawn "
                        f"{v.get('interaction_weight', 1):g} times as often in training.\n")
+        rq = v.get("recon_quality")
+        if rq:
+            out.append(_quality_table("How its reconstructions of the test clips move, beside the clips themselves "
+                                      "(`recon_quality`; ratios: 1 moves as the data does)", rq, labels=True))
+            if v.get("loss_weights"):
+                out.append("Loss weights: " + ", ".join(f"`{k}` {x:g}" for k, x in v["loss_weights"].items()) + ".\n")
     g, g1 = _load("bench_gpt.json"), _load("bench_gpt_seed1.json")
+    if g and g.get("sample_quality"):
+        runs = [("seed 0", g)] + ([("seed 1", g1)] if g1 and g1.get("sample_quality") else [])
+        out.append("## How the GPTs' samples move (`bench gpt`, `sample_quality`)" + _when(g) + "\n")
+        out.append("One sample per test clip, each model on the clips it is for (locomotion: walks; interaction: sit / "
+                   "lie), beside those clips themselves. `foot_skate`: feet low but sliding (m/s); ratios: 1 moves as "
+                   "the data does.\n")
+        out.append("| model | GPT seed | foot skate (data) | jerk ratio | heading ratio | glitch frames (data) | clips |"
+                   "\n|---|---|---|---|---|---|---|")
+        for name in ("locomotion", "interaction"):
+            for label, d in runs:
+                q = d["sample_quality"][name]
+                out.append(f"| {name} | {label} | {q['foot_skate']:.3f} ({q['data_foot_skate']:.3f}) | "
+                           f"{_f(q.get('jerk_ratio'), 2)} | {_f(q.get('heading_ratio'), 2)} | "
+                           f"{q.get('glitch_frames')} ({q.get('data_glitch_frames')}) | {q['clips']} |")
+        out.append("")
     if g:
         out.append(f"## The two GPT configurations (`bench gpt`){_when(g)}\n")
         keys = [("train_seconds", "train s (both)"), ("test_nll", "test NLL"), ("path_err_cm", "path err cm (locomotion)"),
@@ -135,7 +172,8 @@ def main(argv=None) -> int:
     if lo:
         out.append(f"## Long-term chains (`bench long`){_when(lo)}\n")
         keys = ["lists", "samples_per_segment_mean", "path_err_cm_mean", "target_err_cm_mean", "target_err_cm_max",
-                "seam_jump_ratio_max", "frame_jump_ratio_max", "jump_frames_over_3x", "frames", "contact", "interactions",
+                "seam_jump_ratio_max", "frame_jump_ratio_max", "jump_frames_over_3x", "foot_skate", "jerk_ratio",
+                "heading_ratio_max", "frames", "contact", "interactions",
                 "contact_segments", "noncollision",
                 "generate_seconds_median"]
         out.append("| figure | value |\n|---|---|")
@@ -153,7 +191,9 @@ def main(argv=None) -> int:
         out.append(f"From an empty cache (build the data, train the auto-encoder, both GPTs and the target-pose model, "
                    f"generate): {de['empty_cache_seconds']:.0f} s; cached: {', '.join(f'{x:.1f}' for x in de['cached_seconds'])} s. "
                    f"The motion ({de['commands']}): {m['frames']} frames, seam jump ratio {m['seam_jump_ratio']}, "
-                   f"non-collision {m['noncollision']}, contact {m['contact']}.")
+                   f"non-collision {m['noncollision']}, contact {m['contact']}"
+                   + (f", foot skate {m['foot_skate']} m/s, jerk ratio {m['jerk_ratio']}, "
+                      f"{m['jump_frames_over_3x']} frames jumping over 3x the data's p99" if "foot_skate" in m else "") + ".")
         if de.get("empty_cache_seconds_paired"):
             out.append("From an empty cache, back to back: " + ", ".join(
                 f"`{c}` {t:.0f} s" for c, t in de["empty_cache_seconds_paired"].items()) + ".")

@@ -4,25 +4,25 @@ A motion is what ``data_synth`` stores: root translation ``(B, T, 3)`` and local
 rotations in 6D ``(B, T, J, 6)`` (joint 0 is the global root orientation). The
 auto-encoder sees, per frame, one of two layouts (``VQConfig.root``):
 
-``"heading"`` (the default), ``F = 4 + 6 J = 136`` numbers:
+``"heading"`` (the default), ``F = 5 + 6 J = 137`` numbers:
 
 - the root's horizontal *velocity* (metres per frame; zero at frame 0) and its height.
   Velocities instead of positions keep the features translation-invariant; positions
   come back by a cumulative sum, and the loss is taken on those integrated positions,
   so drift is what training fights;
-- the pelvis' *turn* since the frame before (radians about z; at frame 0 its heading),
-  the heading read from the pelvis' left axis (:func:`data_synth.frames.heading`);
+- the pelvis' heading as its cosine and sine, read from the pelvis' left axis
+  (:func:`data_synth.frames.heading`, defined standing, seated and lying alike);
 - the pelvis' rotation with that heading taken out (its lean, tilt, and lying back), in 6D;
 - the other 21 local rotations in 6D.
 
 ``"world"`` (checkpoints from before this choice), ``F = 3 + 6 J = 135``: the same root
 velocity and height, and the 22 rotations in 6D, the pelvis' in the clip frame.
 
-Why the turn: a decoder that is unsure whether a body turns left or right about (it is
+Why the heading apart: a decoder that is unsure whether a body turns left or right (it is
 regressed, and a GPT samples its codebooks independently) averages the two. Averaged as
-6D vectors in the clip frame, two headings half a turn apart cancel, and what is left of
-the pelvis' forward axis points anywhere: the pelvis flips for a frame. Averaged as turns,
-the body turns less; the lean part stays near upright whatever is averaged.
+6D vectors in the clip frame, two forward axes half a turn apart cancel, and what is left
+points anywhere, up included: the pelvis flips for a frame. Averaged apart, the heading
+can only come out wrong about z, and the lean stays near upright whatever is averaged.
 
 Features are standardised with per-dimension mean and std from the training set
 (``Normalizer``); dimensions that never vary get std 1 instead of 0.
@@ -32,15 +32,13 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-import math
-
 from data_synth.checks import check_motion
 from data_synth.frames import heading
 from data_synth.rotations import matrix_to_rot6d, rot6d_to_matrix, rot_z
 from data_synth.skeleton import NUM_JOINTS, forward_kinematics
 
 ROOTS = ("heading", "world")
-FEATURE_DIMS = {"heading": 4 + 6 * NUM_JOINTS, "world": 3 + 6 * NUM_JOINTS}
+FEATURE_DIMS = {"heading": 5 + 6 * NUM_JOINTS, "world": 3 + 6 * NUM_JOINTS}
 FEATURE_DIM = FEATURE_DIMS["heading"]
 
 FRAMES_PER_STEP = 2     # f = T / T': frames per latent step (the paper uses 2, Sec. 3.5); VQConfig.downsample's default
@@ -60,9 +58,9 @@ def motion_to_features(root: torch.Tensor, rot6d: torch.Tensor, root_rep: str = 
     if root_rep == "world":
         return torch.cat([vel, root[..., 2:], rot6d.flatten(-2)], dim=-1)
     h = heading(rot6d[:, :, 0])                                       # (B, T)
-    turn = torch.cat([h[:, :1], torch.remainder(h[:, 1:] - h[:, :-1] + math.pi, 2 * math.pi) - math.pi], 1)
     lean = matrix_to_rot6d(rot_z(-h) @ rot6d_to_matrix(rot6d[:, :, 0]))
-    return torch.cat([vel, root[..., 2:], turn[..., None], lean, rot6d[:, :, 1:].flatten(-2)], dim=-1)
+    return torch.cat([vel, root[..., 2:], torch.cos(h)[..., None], torch.sin(h)[..., None], lean,
+                      rot6d[:, :, 1:].flatten(-2)], dim=-1)
 
 
 def features_to_motion(feat: torch.Tensor, start_xy: torch.Tensor | None = None, root_rep: str = "heading"):
@@ -70,7 +68,7 @@ def features_to_motion(feat: torch.Tensor, start_xy: torch.Tensor | None = None,
 
     The horizontal root position is the cumulative sum of the velocities, from
     ``start_xy`` ``(B, 2)`` (default: the origin, as in canonical clips); the heading
-    (``"heading"``) the cumulative sum of the turns.
+    (``"heading"``) the angle of its cosine and sine (their length does not matter).
     """
     _check_root(root_rep)
     if feat.shape[-1] != FEATURE_DIMS[root_rep]:
@@ -81,9 +79,9 @@ def features_to_motion(feat: torch.Tensor, start_xy: torch.Tensor | None = None,
     root = torch.cat([xy, feat[..., 2:3]], dim=-1)
     if root_rep == "world":
         return root, feat[..., 3:].unflatten(-1, (NUM_JOINTS, 6))
-    h = torch.cumsum(feat[..., 3], dim=-1)
-    pelvis = matrix_to_rot6d(rot_z(h) @ rot6d_to_matrix(feat[..., 4:10]))
-    return root, torch.cat([pelvis[..., None, :], feat[..., 10:].unflatten(-1, (NUM_JOINTS - 1, 6))], dim=-2)
+    h = torch.atan2(feat[..., 4], feat[..., 3])
+    pelvis = matrix_to_rot6d(rot_z(h) @ rot6d_to_matrix(feat[..., 5:11]))
+    return root, torch.cat([pelvis[..., None, :], feat[..., 11:].unflatten(-1, (NUM_JOINTS - 1, 6))], dim=-2)
 
 
 def motion_joints(root: torch.Tensor, rot6d: torch.Tensor) -> torch.Tensor:

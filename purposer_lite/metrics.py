@@ -200,6 +200,15 @@ def contact_foot_speed(joints: torch.Tensor, foot_contact: torch.Tensor, fps: in
     return labelled(joints, foot_contact.bool(), fps)[0]
 
 
+def foot_speeds(joints: torch.Tensor, fps: int = 30) -> torch.Tensor:
+    """Each ankle's horizontal speed (m/s) from one frame to the next, ``(B, T, J, 3) -> (B, T-1, 2)`` (left,
+    right): the trace a plot of foot plants draws."""
+    from data_synth.stats import FOOT_JOINTS
+
+    a = joints[..., [FOOT_JOINTS[0][0], FOOT_JOINTS[1][0]], :2]
+    return (a[:, 1:] - a[:, :-1]).norm(dim=-1) * fps
+
+
 def frame_jumps(joints: torch.Tensor) -> torch.Tensor:
     """Every frame's largest joint displacement from the frame before (m), ``(B, T, J, 3) -> (B, T-1)``."""
     return (joints[:, 1:] - joints[:, :-1]).norm(dim=-1).max(-1).values

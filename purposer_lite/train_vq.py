@@ -94,10 +94,10 @@ def planted_foot_speed(joints: torch.Tensor, contact: torch.Tensor) -> torch.Ten
 
 
 def vq_losses(model: MotionVQ, x, root, joints, w_pos: float, w_vel: float = 0.0, w_acc: float = 0.0,
-              w_foot: float = 0.0, contact=None):
+              w_foot: float = 0.0, contact=None, code_noise: float = 0.0):
     """The training loss of a batch (module docstring) and its parts; ``contact (B, T, 2)``: the feet's
-    planted labels, needed when ``w_foot > 0``."""
-    x_hat, idx, vq = model(x)
+    planted labels, needed when ``w_foot > 0``; ``code_noise``: :meth:`MotionVQ.forward`'s."""
+    x_hat, idx, vq = model(x, code_noise=code_noise)
     root_hat, rot_hat = model.to_motion(x_hat)
     joints_hat = motion_joints(root_hat, rot_hat)
     rec = torch.mean((x_hat - x) ** 2)
@@ -160,10 +160,9 @@ def train_vq(model: MotionVQ, split: dict, cfg: VQTrainConfig | None = None, dev
     x_all, root_all, joints_all = model.normalizer(feats.to(device)), split["root"].to(device), split["joints"].to(device)
     if "foot_contact" in split:
         contact_all = split["foot_contact"].to(device).bool()
-    elif cfg.w_foot:
-        raise ValueError("VQTrainConfig.w_foot > 0 needs the split's foot_contact labels")
-    else:
-        contact_all = torch.zeros(*root_all.shape[:2], 2, dtype=torch.bool, device=device)
+    else:                                   # a split without labels: planted where the ankle is down and still
+        from .mocap.dataset import foot_contact
+        contact_all = foot_contact(split["joints"]).to(device)
     opt = torch.optim.AdamW(decay_groups(model, float(weight_decay)), lr=cfg.lr)
     sched = one_cycle(opt, cfg.lr, cfg.steps, warmup=0.1)
     g = torch.Generator().manual_seed(cfg.seed)

@@ -192,8 +192,8 @@ def test_bad_feature_input():
 
 def test_averaged_turns_keep_the_pelvis_upright():
     """Why the "heading" layout: a left and a right quarter turn, averaged as features (what a regressing decoder
-    or independently sampled codebooks do when unsure), leave the pelvis upright and facing ahead; averaged as
-    clip-frame 6D, the pelvis' forward axis is left to its vertical noise: it flips."""
+    or independently sampled codebooks do when unsure), leave the pelvis upright; averaged as clip-frame 6D, the
+    pelvis' forward axis is left to its vertical noise: it flips."""
     import math
 
     from data_synth.rotations import matrix_to_rot6d, rot6d_to_matrix, rot_x, rot_z
@@ -369,3 +369,16 @@ def test_bad_loss_weights():
         VQTrainConfig(w_vel=-1.0)
     with pytest.raises(ValueError, match="w_foot"):
         VQTrainConfig(w_foot=float("nan"))
+
+
+def test_labels_derived_for_a_split_without_them(debug_dataset):
+    """A split that comes without foot_contact (a user's own) trains with labels read off its joints, the same
+    rule in torch as in numpy, and close to the synthetic data's own labels."""
+    from purposer_lite.mocap.dataset import foot_contact
+
+    j = debug_dataset.train["joints"][:6]
+    derived = foot_contact(j)
+    assert derived.dtype == torch.bool and derived.shape == (6, j.shape[1], 2)
+    assert torch.equal(derived, torch.as_tensor(foot_contact(j.double().numpy())))
+    agree = (derived == debug_dataset.train["foot_contact"][:6].bool()).float().mean()
+    assert agree > 0.8

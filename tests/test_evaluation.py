@@ -229,3 +229,30 @@ def test_reconstruction_at_interactions_known_answers(debug_dataset, monkeypatch
     assert abs(out["final_frame_err_cm"] - 150.0) < 1e-3 and out["contact_002"] == 0.0
     walks = types.SimpleNamespace(splits={"test": {k: v[~inter] for k, v in d.items()}})
     assert E.reconstruction_at_interactions(None, walks) == {}
+
+
+def test_reconstruction_quality_known_answers(debug_dataset, monkeypatch):
+    """A perfect auto-encoder moves as the data does (ratios 1, the data's foot speeds); one that adds a
+    frame-to-frame ripple has a jerk ratio far above 1, and one that slides the whole body has sliding planted feet."""
+    import purposer_lite.evaluate as E
+
+    d = debug_dataset.test
+    ripple = {"amp": 0.0, "slide": 0.0}
+    monkeypatch.setattr(E, "encode_split", lambda vq, split: torch.arange(len(split["root"])))
+
+    def decode(vq, idx):
+        root = d["root"][idx].clone()
+        root[:, 1::2, 0] += ripple["amp"]                                    # every other frame pushed along x
+        root[..., 1] += ripple["slide"] * torch.arange(root.shape[1])        # the body drifting along y
+        return root, d["rot6d"][idx]
+
+    monkeypatch.setattr(E, "decode", decode)
+    q = E.reconstruction_quality(None, debug_dataset)
+    assert q["jerk_ratio"] == pytest.approx(1.0) and q["heading_ratio"] == pytest.approx(1.0)
+    assert q["foot_skate_at_contacts"] == pytest.approx(q["data_foot_skate_at_contacts"], abs=1e-6)
+    assert q["glitch_frames"] == q["data_glitch_frames"] and q["clips"] == len(d["root"])
+    assert set(q["by_kind"]) <= {"walk", "sit_lie"} and q["by_kind"]
+    ripple["amp"] = 0.01
+    assert E.reconstruction_quality(None, debug_dataset)["jerk_ratio"] > 3
+    ripple.update(amp=0.0, slide=0.01)                                       # 1 cm a frame: 0.3 m/s
+    assert E.reconstruction_quality(None, debug_dataset)["foot_skate_at_contacts"] == pytest.approx(0.3, rel=0.02)

@@ -137,7 +137,8 @@ def test_long_term_plumbing_with_untrained_models(debug_dataset, monkeypatch):
     # every interaction is left by standing up: from the chair, and from lying (a lie clip played backwards)
     assert acts[acts.index("sit") + 1] == "stand_up" and acts[acts.index("lie") + 1] == "stand_up"
     up, lie = m.segments[acts.index("lie") + 1], m.segments[acts.index("lie")]
-    assert torch.allclose(m.root[up.start], m.root[lie.end - 1], atol=0.2)   # it starts where we lie
+    # it starts where we lie: one frame of the reversed clip away (untrained models move far in a frame)
+    assert torch.allclose(m.root[up.start], m.root[lie.end - 1], atol=0.5)
     assert m.segments[-1].command == f"walk:{walk_to}"           # walk:TABLE walks up to it
     chosen = [s for s in m.segments if s.action in ("sit", "lie")]
     for seg in chosen:                                           # the target as sampled, never moved
@@ -258,6 +259,10 @@ def test_motion_report_sees_a_jump_inside_a_clip(debug_dataset):
     assert rep["jump_frames_over_3x"] == 1
     assert abs(rep["frame_jump_ratio_max"] - 5) < base["frame_jump_ratio_max"] + 0.01
     assert rep["seam_jump_ratio"] == base["seam_jump_ratio"]
+    # how the motion moves: a ground-truth walk moves as the data does (its planted feet stay put); the moved
+    # one jerks at the move
+    assert base["foot_skate"] < 0.01 and 0.3 < base["jerk_ratio"] < 3
+    assert rep["quality"]["glitch_frames"] == 1 and rep["jerk_ratio"] > base["jerk_ratio"]
 
 
 def test_bench_long_reports_every_segment_it_ran(debug_dataset, debug_dataset_dir, monkeypatch):
@@ -281,3 +286,5 @@ def test_bench_long_reports_every_segment_it_ran(debug_dataset, debug_dataset_di
     assert out["contact_segments"] == round(sum(touched) / len(touched), 3)
     assert out["contact"] == round(sum(r["contact"] for r in reports) / len(reports), 3)
     assert out["frames"] == sum(r["frames"] for r in reports)
+    weighted = lambda k: sum(r[k] * r["frames"] for r in reports) / out["frames"]
+    assert out["foot_skate"] == round(weighted("foot_skate"), 4) and out["jerk_ratio"] == round(weighted("jerk_ratio"), 3)

@@ -69,11 +69,17 @@ class WindowConfig:
             raise ValueError(f"test_fraction must be between 0 and 1, got {self.test_fraction}")
 
 
-def foot_contact(joints: np.ndarray, fps: int = FPS) -> np.ndarray:
-    """``(T, 2)`` bool: each ankle within 1 cm of its standing height and slower than 0.2 m/s."""
-    a = joints[:, ANKLES]                                              # (T, 2, 3)
-    v = np.zeros(a.shape[:2])
-    v[1:] = np.linalg.norm(np.diff(a[..., :2], axis=0), axis=-1) * fps
+def foot_contact(joints, fps: int = FPS):
+    """``(..., T, J, 3) -> (..., T, 2)`` bool (numpy or torch, as given): each ankle within 1 cm of its standing
+    height and slower than 0.2 m/s (frame 0 counts as still): the labels of a motion that comes without them."""
+    if isinstance(joints, torch.Tensor):
+        a = joints[..., ANKLES, :]                                     # (..., T, 2, 3)
+        v = torch.zeros(a.shape[:-1], dtype=a.dtype, device=a.device)
+        v[..., 1:, :] = (a[..., 1:, :, :2] - a[..., :-1, :, :2]).norm(dim=-1) * fps
+        return (a[..., 2] < ANKLE_HEIGHT + 0.01) & (v < 0.2)
+    a = joints[..., ANKLES, :]
+    v = np.zeros(a.shape[:-1])
+    v[..., 1:, :] = np.linalg.norm(np.diff(a[..., :2], axis=-3), axis=-1) * fps
     return (a[..., 2] < ANKLE_HEIGHT + 0.01) & (v < 0.2)
 
 
