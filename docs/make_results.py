@@ -47,6 +47,11 @@ def _by_start(g) -> str:
     return "; by how far each clip's end lies from its start: " + ", ".join(parts)
 
 
+def _r(v) -> str:
+    """A ratio to two decimals."""
+    return "-" if v is None else f"{v:.2f}"
+
+
 def _quality_table(title: str, q: dict, labels: bool = False) -> str:
     """A ``motion_quality``-beside-data dict (with ``by_kind``) as a table: the model's figure and the data's."""
     keys = [("foot_skate_at_contacts", "foot speed at the data's planted-foot frames (m/s)")] if labels else []
@@ -58,7 +63,7 @@ def _quality_table(title: str, q: dict, labels: bool = False) -> str:
     for k, label in keys:
         rows.append(f"| {label} | " + " | ".join(f"{_f(d.get(k), 4)} | {_f(d.get('data_' + k), 4)}" for _, d in kinds) + " |")
     for k, label in (("jerk_ratio", "jerk ratio"), ("heading_ratio", "heading ratio")):
-        rows.append(f"| {label} | " + " | ".join(f"{_f(d.get(k), 2)} | 1" for _, d in kinds) + " |")
+        rows.append(f"| {label} | " + " | ".join(f"{_r(d.get(k))} | 1" for _, d in kinds) + " |")
     rows.append("| clips | " + " | ".join(f"{d.get('clips')} | " for _, d in kinds) + " |")
     return "\n".join(rows) + "\n"
 
@@ -114,6 +119,8 @@ def main(argv=None) -> int:
                                       "(`recon_quality`; ratios: 1 moves as the data does)", rq, labels=True))
             if v.get("loss_weights"):
                 out.append("Loss weights: " + ", ".join(f"`{k}` {x:g}" for k, x in v["loss_weights"].items()) + ".\n")
+        if v.get("note"):
+            out.append(f"{v['note']}\n")
     g, g1 = _load("bench_gpt.json"), _load("bench_gpt_seed1.json")
     if g and g.get("sample_quality"):
         runs = [("seed 0", g)] + ([("seed 1", g1)] if g1 and g1.get("sample_quality") else [])
@@ -127,7 +134,7 @@ def main(argv=None) -> int:
             for label, d in runs:
                 q = d["sample_quality"][name]
                 out.append(f"| {name} | {label} | {q['foot_skate']:.3f} ({q['data_foot_skate']:.3f}) | "
-                           f"{_f(q.get('jerk_ratio'), 2)} | {_f(q.get('heading_ratio'), 2)} | "
+                           f"{_r(q.get('jerk_ratio'))} | {_r(q.get('heading_ratio'))} | "
                            f"{q.get('glitch_frames')} ({q.get('data_glitch_frames')}) | {q['clips']} |")
         out.append("")
     if g:

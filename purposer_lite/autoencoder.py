@@ -226,20 +226,11 @@ class MotionVQ(nn.Module):
                              f"({self.cfg.downsample} frames)")
 
     # --- the three parts ----------------------------------------------------------------------
-    def forward(self, x, mask=None, code_noise: float = 0.0):
-        """``x (B, T, F)`` normalised -> reconstruction ``(B, T, F)``, indices ``(B, T', G)``, vq loss.
-
-        ``code_noise``: the share of (step, book) codes handed to the decoder replaced by random codes of their
-        book (training only: a decoder that must still rebuild the clip from them learns to make plausible motion
-        from indices a little off the encoder's, as a GPT's samples are)."""
+    def forward(self, x, mask=None):
+        """``x (B, T, F)`` normalised -> reconstruction ``(B, T, F)``, indices ``(B, T', G)``, vq loss."""
         self._check_features(x)
         z = self.encoder(x)
         z_q, idx, vq_loss = self.quantizer(z, mask)
-        if code_noise > 0:
-            G, D = self.cfg.groups, self.cfg.code_dim
-            swap = torch.rand(idx.shape, device=idx.device) < code_noise                    # (B, T', G)
-            rnd = self.quantizer.lookup(torch.randint(self.cfg.codes, idx.shape, device=idx.device)).detach()
-            z_q = torch.where(swap.repeat_interleave(D, -1), rnd, z_q)
         return self.decoder(z_q), idx, vq_loss
 
     @torch.no_grad()

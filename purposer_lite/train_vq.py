@@ -94,10 +94,10 @@ def planted_foot_speed(joints: torch.Tensor, contact: torch.Tensor) -> torch.Ten
 
 
 def vq_losses(model: MotionVQ, x, root, joints, w_pos: float, w_vel: float = 0.0, w_acc: float = 0.0,
-              w_foot: float = 0.0, contact=None, code_noise: float = 0.0):
+              w_foot: float = 0.0, contact=None):
     """The training loss of a batch (module docstring) and its parts; ``contact (B, T, 2)``: the feet's
-    planted labels, needed when ``w_foot > 0``; ``code_noise``: :meth:`MotionVQ.forward`'s."""
-    x_hat, idx, vq = model(x, code_noise=code_noise)
+    planted labels, needed when ``w_foot > 0``."""
+    x_hat, idx, vq = model(x)
     root_hat, rot_hat = model.to_motion(x_hat)
     joints_hat = motion_joints(root_hat, rot_hat)
     rec = torch.mean((x_hat - x) ** 2)
