@@ -113,6 +113,10 @@ def test_replicated_edges_keep_a_still_clip_still():
             assert (out0 - out0[:, 10:11]).abs().amax() > 1e-3
     with pytest.raises(ValueError, match="VQConfig.edge must be one of"):
         VQConfig(edge="wrap")
+    with pytest.raises(ValueError, match="VQConfig.root must be one of heading, world"):
+        VQConfig(root="quaternion")
+    with pytest.raises(ValueError, match="VQConfig.upsample must be one of transposed, repeat_conv"):
+        VQConfig(upsample="linear")
 
 
 def test_quantizer_nearest_straight_through_and_stats():
