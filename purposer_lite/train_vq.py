@@ -79,24 +79,35 @@ def clip_weights(split: dict, interaction_weight: float) -> torch.Tensor | None:
     return torch.where(inter, float(interaction_weight), 1.0)
 
 
-def planted_foot_speed(joints: torch.Tensor, contact: torch.Tensor) -> torch.Tensor:
-    """Mean horizontal displacement per frame (m) of each foot's ankle and toe between consecutive frames
-    in which ``contact (B, T, 2)`` says that foot is planted (0 when none is): differentiable."""
+def planted_count(contact: torch.Tensor) -> torch.Tensor:
+    """How many (clip, frame pair, foot joint) samples ``contact (B, T, 2)`` labels planted: the number
+    :func:`planted_foot_speed` averages over."""
     from data_synth.stats import FOOT_JOINTS
 
-    total, count = joints.new_zeros(()), 0
+    both = contact[:, 1:] & contact[:, :-1]                                            # (B, T-1, 2)
+    return sum(both[..., side].sum() * len(ids) for side, ids in enumerate(FOOT_JOINTS)).float()
+
+
+def planted_foot_speed(joints: torch.Tensor, contact: torch.Tensor, count=None) -> torch.Tensor:
+    """Mean horizontal displacement per frame (m) of each foot's ankle and toe between consecutive frames
+    in which ``contact (B, T, 2)`` says that foot is planted (0 when none is): differentiable. ``count``: what
+    to divide by instead of this batch's :func:`planted_count` (a process's share of a global batch's count,
+    so that the processes' mean gradient is the whole batch's)."""
+    from data_synth.stats import FOOT_JOINTS
+
+    total = joints.new_zeros(())
     for side, ids in enumerate(FOOT_JOINTS):
         both = (contact[:, 1:, side] & contact[:, :-1, side]).float()                  # (B, T-1)
         step = (joints[:, 1:, list(ids), :2] - joints[:, :-1, list(ids), :2]).norm(dim=-1)  # (B, T-1, 2)
         total = total + (step * both[..., None]).sum()
-        count = count + both.sum() * len(ids)
-    return total / torch.clamp(torch.as_tensor(count, dtype=joints.dtype), min=1.0)
+    count = planted_count(contact) if count is None else torch.as_tensor(count)
+    return total / torch.clamp(count.to(joints.dtype), min=1.0)
 
 
 def vq_losses(model: MotionVQ, x, root, joints, w_pos: float, w_vel: float = 0.0, w_acc: float = 0.0,
-              w_foot: float = 0.0, contact=None):
+              w_foot: float = 0.0, contact=None, foot_count=None):
     """The training loss of a batch (module docstring) and its parts; ``contact (B, T, 2)``: the feet's
-    planted labels, needed when ``w_foot > 0``."""
+    planted labels, needed when ``w_foot > 0``; ``foot_count``: :func:`planted_foot_speed`'s ``count``."""
     x_hat, idx, vq = model(x)
     root_hat, rot_hat = model.to_motion(x_hat)
     joints_hat = motion_joints(root_hat, rot_hat)
@@ -110,7 +121,7 @@ def vq_losses(model: MotionVQ, x, root, joints, w_pos: float, w_vel: float = 0.0
     if w_foot:
         if contact is None:
             raise ValueError("w_foot > 0 needs the feet's contact labels (the split's foot_contact)")
-        out["foot"] = planted_foot_speed(joints_hat, contact)
+        out["foot"] = planted_foot_speed(joints_hat, contact, foot_count)
         loss = loss + w_foot * out["foot"]
     return dict(loss=loss, **out), idx
 
@@ -135,8 +146,8 @@ class _Loss(torch.nn.Module):
         super().__init__()
         self.model, self.weights = model, weights
 
-    def forward(self, x, root, joints, contact):
-        return vq_losses(self.model, x, root, joints, contact=contact, **self.weights)[0]
+    def forward(self, x, root, joints, contact, foot_count):
+        return vq_losses(self.model, x, root, joints, contact=contact, foot_count=foot_count, **self.weights)[0]
 
 
 def train_vq(model: MotionVQ, split: dict, cfg: VQTrainConfig | None = None, device=None, on_step=None,
@@ -175,8 +186,11 @@ def train_vq(model: MotionVQ, split: dict, cfg: VQTrainConfig | None = None, dev
     # mininterval: a notebook progress bar sends a message per refresh; thousands flood the kernel channel
     bar = tqdm(range(cfg.steps), desc="auto-encoder", disable=not (progress and world.main), mininterval=1.0)
     for step in bar:
-        b = world.shard(draw()).to(device)
-        losses = loss_fn(x_all[b], root_all[b], joints_all[b], contact_all[b])
+        whole = draw()
+        b = world.shard(whole).to(device)
+        # the global batch's planted count, this process's share of it: the processes' mean gradient is the batch's
+        count = planted_count(contact_all[whole.to(device)]) / world.size
+        losses = loss_fn(x_all[b], root_all[b], joints_all[b], contact_all[b], count)
         opt.zero_grad(set_to_none=True)
         losses["loss"].backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)

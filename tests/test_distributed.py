@@ -50,12 +50,19 @@ def _state(path):
     return torch.load(path, weights_only=True)["state_dict"]
 
 
+# steps per stage. The auto-encoder's: 2. Its shards' gradients average to the global batch's to rounding
+# (test_vq_shard_gradients_average_to_the_global_batch), but each step moves encoder outputs that lie within
+# rounding of the border between two codes, and one that goes to the other code moves that code by a whole
+# update: measured on the debug preset, 3e-7 after 2 steps, 2e-4 after 4
+STEPS = {"vq": 2, "gpt": 10, "targets": 10}
+
+
 def test_two_gloo_processes_train_what_one_process_trains(debug_dataset_dir, tmp_path):
     one, two = tmp_path / "one", tmp_path / "two"
-    data = ["--data", str(debug_dataset_dir), "--steps", "10"]
     vq = []
     for stage in (["vq"], ["gpt", "--config", "interaction"], ["targets"]):
         extra = vq if stage[0] == "gpt" else []
+        data = ["--data", str(debug_dataset_dir), "--steps", str(STEPS[stage[0]])]
         a, b = _train(stage + data + extra, one, 1), _train(stage + data + extra, two, 2)
         # each rank trained on its half of every global batch
         assert b["batch_per_rank"] * 2 == a["batch_per_rank"]
@@ -123,3 +130,29 @@ def test_shard_gradients_average_to_the_global_batch(debug_dataset):
         return [p.grad.clone() for p in m.parameters() if p.grad is not None]
     full, halves = grads(World(0, 1)), [grads(World(r, 2)) for r in (0, 1)]
     assert max(float((a - (b + c) / 2).abs().max()) for a, b, c in zip(full, *halves)) < 1e-12
+
+
+def test_vq_shard_gradients_average_to_the_global_batch(debug_dataset):
+    """Every term of the auto-encoder's loss, on two halves of a batch, averages (as DDP does) to its gradient on
+    the whole batch; the planted-foot term divides by its share of the whole batch's planted count for that
+    (train_vq.planted_count), since the halves hold different numbers of planted frames."""
+    from purposer_lite.autoencoder import MotionVQ, VQConfig
+    from purposer_lite.train_vq import planted_count, vq_losses
+
+    torch.manual_seed(0)
+    d = {k: debug_dataset.train[k][:8] for k in ("root", "rot6d", "joints", "foot_contact")}
+    contact = d["foot_contact"].bool()
+    assert planted_count(contact[:4]) != planted_count(contact[4:])         # the halves differ: the case at stake
+    m = MotionVQ(VQConfig(width=32, blocks=1, groups=2, codes=8, code_dim=4))
+    m.normalizer.fit(m.raw_features(d["root"], d["rot6d"]))
+    x = m.features(d["root"], d["rot6d"])
+    share = planted_count(contact) / 2
+    for terms in (dict(w_pos=20.0), dict(w_pos=0.0, w_vel=50.0), dict(w_pos=0.0, w_acc=50.0), dict(w_pos=0.0, w_foot=50.0)):
+        def grads(sl, count=None):
+            m.zero_grad()
+            loss, _ = vq_losses(m, x[sl], d["root"][sl], d["joints"][sl], contact=contact[sl], foot_count=count, **terms)
+            loss["loss"].backward()
+            return torch.cat([p.grad.flatten() for p in m.parameters() if p.grad is not None])
+        whole = grads(slice(0, 8))
+        halves = (grads(slice(0, 4), share) + grads(slice(4, 8), share)) / 2
+        assert (whole - halves).abs().max() < 1e-5 * max(1.0, float(whole.abs().max())), terms
