@@ -196,7 +196,8 @@ def main(argv=None) -> int:
         m = de["metrics"]
         out.append(f"## The main job (`python -m purposer_lite demo --out DIR --seed 0`){_when(de)}\n")
         out.append(f"From an empty cache (build the data, train the auto-encoder, both GPTs and the target-pose model, "
-                   f"generate): {de['empty_cache_seconds']:.0f} s; cached: {', '.join(f'{x:.1f}' for x in de['cached_seconds'])} s. "
+                   f"generate): {de['empty_cache_seconds']:.0f} s; cached: "
+                   f"{', '.join(f'{x:.1f}' for x in de['cached_seconds']) + ' s' if de['cached_seconds'] else 'not timed'}. "
                    f"The motion ({de['commands']}): {m['frames']} frames, seam jump ratio {m['seam_jump_ratio']}, "
                    f"non-collision {m['noncollision']}, contact {m['contact']}"
                    + (f", foot skate {m['foot_skate']} m/s, jerk ratio {m['jerk_ratio']}, "
@@ -266,16 +267,22 @@ def main(argv=None) -> int:
     ts, tf = _load("test_suite.json"), _load("test_suite_full_budget.json")
     if ts:
         out.append(f"## The test command (`{ts['command']}`){_when(ts)}\n")
-        out.append("| budget (`PURPOSER_LITE_BUDGET`) | model cache | passed | skipped | pytest s | wall s | notebook cells s |"
-                   "\n|---|---|---|---|---|---|---|")
+        out.append("| budget (`PURPOSER_LITE_BUDGET`) | model cache | commit | passed | failed | skipped | pytest s | wall s | "
+                   "notebook cells s |\n|---|---|---|---|---|---|---|---|---|")
         for t in (ts, tf):
             if t:
                 c = t["counts"]
-                out.append(f"| {t['budget']} | {t['cache']} | {c.get('passed', 0)} | {c.get('skipped', 0)} | "
+                cells = t.get("slowest_notebook_cells_seconds")
+                out.append(f"| {t['budget']} | {t['cache']} | {t.get('commit', '-')} | {c.get('passed', 0)} | "
+                           f"{c.get('failed', 0)} | {c.get('skipped', 0)} | "
                            f"{t['pytest_seconds']:.0f} | {_f(t.get('wall_seconds'), 4)} ({t.get('wall_of', 'the command')}) | "
-                           f"{t['slowest_notebook_cells_seconds']:.0f} |")
-        slow = ", ".join(f"{x['test']} {x['seconds']:.0f} s" for x in ts["slowest"][:5])
-        out.append(f"\nSlowest at budget {ts['budget']}: {slow}.\n")
+                           f"{'-' if cells is None else f'{cells:.0f}'} |")
+        if ts.get("slowest"):
+            slow = ", ".join(f"{x['test']} {x['seconds']:.0f} s" for x in ts["slowest"][:5])
+            out.append(f"\nSlowest at budget {ts['budget']}: {slow}.")
+        if ts.get("note"):
+            out.append(f"\n{ts['note']}.")
+        out.append("")
     t0, t1 = _load("table1.json"), _load("table1_seed1.json")
     if t0 and t1:
         out.append(f"## Table 1, two seeds (the run-to-run spread){_when(t1)}\n")
