@@ -154,7 +154,7 @@ def motion_metrics(ds, split: str, data: dict, root, rot6d, path=None, prior=Non
     out["contact_002"] = sum(c2[i] for i in inter_ids) / max(len(inter_ids), 1)
     out["contact_001"] = sum(c1[i] for i in inter_ids) / max(len(inter_ids), 1)
     out["foot_skate"] = metrics.foot_skate(joints)
-    out["jerk"] = float((joints[:, 3:] - 3 * joints[:, 2:-1] + 3 * joints[:, 1:-2] - joints[:, :-3]).norm(dim=-1).mean())
+    out["jerk"] = metrics.jerk(joints)
     if prior is not None:
         out["fd_static"] = fd_static(prior, rot6d, data["rot6d"])
         if recon_rot6d is not None:
