@@ -284,7 +284,10 @@ def main(argv=None) -> int:
             out.append(f"\n{ts['note']}.")
         out.append("")
     t0, t1 = _load("table1.json"), _load("table1_seed1.json")
-    if t0 and t1:
+    if t0 and t1 and t0.get("commit") != t1.get("commit"):      # rows of other models: no spread to read from them
+        out.append(f"## Table 1, two seeds\n\nSeed 1's rows (table1_seed1.json) were measured at {t1.get('commit')}, "
+                   f"Table 1 at {t0.get('commit')}: not paired until seed 1 is rerun on the same models.\n")
+    elif t0 and t1:
         out.append(f"## Table 1, two seeds (the run-to-run spread){_when(t1)}\n")
         if t1.get("note"):
             out.append(t1["note"] + "\n")
