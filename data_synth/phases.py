@@ -15,7 +15,7 @@ from . import posing
 from .body_surface import surface_points
 from .locomotion import FPS, Feet, Gait, Style, minjerk, pelvis_from_feet
 from .posing import PoseTargets, ry, rz
-from .rotations import axis_angle_to_matrix, matrix_to_axis_angle
+from .rotations import slerp
 from .scene import Scene
 from .skeleton import ANKLE_HEIGHT, JOINT_INDEX as JI, REST_OFFSETS, SHIN, THIGH
 
@@ -99,11 +99,9 @@ def blend(a: PoseTargets, b: PoseTargets, n: int, curves=None) -> PoseTargets:
 
 
 def _slerp(R0, R1, w):
-    """Slerp between rotation matrices (…,3,3) for weights w (n,)."""
-    R0t, R1t = torch.tensor(R0), torch.tensor(R1)
-    rel = matrix_to_axis_angle(R0t.transpose(-1, -2) @ R1t)          # (..., 3)
-    wt = torch.tensor(w).reshape((-1,) + (1,) * rel.dim())
-    return (R0t @ axis_angle_to_matrix(wt * rel)).numpy()
+    """Slerp between rotation matrices (…,3,3) for weights w (n,), numpy in and out."""
+    R0t = torch.tensor(R0)
+    return slerp(R0t, torch.tensor(R1), torch.tensor(w).reshape((-1,) + (1,) * (R0t.dim() - 2))).numpy()
 
 
 # ---------------------------------------------------------------------------------------------
