@@ -53,17 +53,13 @@ def efficiency(flops_per_step: int, steps: int, seconds: float, peak_gflops: flo
 
 def vq_step(model, split: dict, batch_size: int, weights: dict | None = None):
     """One training step of the auto-encoder on the first ``batch_size`` clips (no optimiser): a callable."""
-    from .train_vq import vq_losses
+    from .train_vq import VQTrainConfig, split_contact, vq_losses
 
     dev = next(model.parameters()).device
     x = model.normalizer(model.raw_features(split["root"][:batch_size], split["rot6d"][:batch_size]).to(dev))
     root, joints = split["root"][:batch_size].to(dev), split["joints"][:batch_size].to(dev)
-    contact = split["foot_contact"][:batch_size].to(dev).bool() if "foot_contact" in split else None
-    if weights is None:
-        from .train_vq import VQTrainConfig
-        weights = VQTrainConfig().weights
-    if contact is None:
-        weights = dict(weights, w_foot=0.0)
+    contact = split_contact({k: v[:batch_size] for k, v in split.items() if k in ("foot_contact", "joints")}).to(dev)
+    weights = VQTrainConfig().weights if weights is None else weights
 
     def step():
         losses, _ = vq_losses(model, x, root, joints, contact=contact, **weights)

@@ -79,6 +79,15 @@ def clip_weights(split: dict, interaction_weight: float) -> torch.Tensor | None:
     return torch.where(inter, float(interaction_weight), 1.0)
 
 
+def split_contact(split: dict) -> torch.Tensor:
+    """A split's planted-foot labels ``(N, T, 2)`` bool: its ``foot_contact``, or, for a split that comes
+    without them, labels read off its joints (:func:`purposer_lite.mocap.dataset.foot_contact`)."""
+    if "foot_contact" in split:
+        return split["foot_contact"].bool()
+    from .mocap.dataset import foot_contact
+    return foot_contact(split["joints"])
+
+
 def planted_count(contact: torch.Tensor) -> torch.Tensor:
     """How many (clip, frame pair, foot joint) samples ``contact (B, T, 2)`` labels planted: the number
     :func:`planted_foot_speed` averages over."""
@@ -169,11 +178,7 @@ def train_vq(model: MotionVQ, split: dict, cfg: VQTrainConfig | None = None, dev
         model.normalizer.fit(feats)
     model.to(device).train()
     x_all, root_all, joints_all = model.normalizer(feats.to(device)), split["root"].to(device), split["joints"].to(device)
-    if "foot_contact" in split:
-        contact_all = split["foot_contact"].to(device).bool()
-    else:                                   # a split without labels: planted where the ankle is down and still
-        from .mocap.dataset import foot_contact
-        contact_all = foot_contact(split["joints"]).to(device)
+    contact_all = split_contact(split).to(device)
     opt = torch.optim.AdamW(decay_groups(model, float(weight_decay)), lr=cfg.lr)
     sched = one_cycle(opt, cfg.lr, cfg.steps, warmup=0.1)
     g = torch.Generator().manual_seed(cfg.seed)
