@@ -92,8 +92,12 @@ def generate_clip(scene: Scene, grid: OccupancyGrid, action: str, rng: np.random
     ``object_id`` picks the target for sit / stand_up / lie (default: a random
     item that affords the action).
     """
+    if isinstance(frames, bool) or not isinstance(frames, (int, np.integer)):
+        raise ActionError(f"frames must be a whole number of frames, got {frames!r}")
     if frames < 8:
         raise ActionError(f"clips need at least 8 frames, got {frames}")
+    if not isinstance(rng, np.random.Generator):
+        raise TypeError(f"rng must be a numpy Generator (np.random.default_rng(seed)), got {type(rng).__name__}")
     cands = check_action(action, scene, object_id)
     style = Style.sample(rng)
     obj = cands[int(rng.integers(len(cands)))] if cands else None

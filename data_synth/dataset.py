@@ -395,6 +395,8 @@ class SyntheticDataset:
 
     def clip(self, split: str, i: int) -> dict:
         """One clip as a dict of tensors (no batch dimension), plus its labels as strings."""
+        if split not in self.splits:
+            raise KeyError(f"no split {split!r} in this dataset; it has {', '.join(self.splits)}")
         d = self.splits[split]
         n = len(d["action"])
         if not 0 <= i < n:

@@ -160,7 +160,9 @@ class Scene:
     def sdf(self, points, object_ids=None) -> torch.Tensor:
         """Signed distance of world points ``(..., 3)`` to the furniture (negative inside).
 
-        ``object_ids`` restricts it to some items (e.g. the target of an interaction).
+        ``object_ids`` restricts it to some items (e.g. the target of an interaction). A room without
+        furniture (or an empty ``object_ids``) is infinitely far: ``+inf`` everywhere, which the generator's
+        clearance tests rely on; ``purposer_lite.metrics.min_distance`` refuses such a room instead.
         """
         pts = _points(points)
         c, h, y, _ = self.box_arrays(object_ids)
@@ -277,9 +279,15 @@ class Scene:
                             tuple(it["footprint"]), seat=Surface(**it["seat"]) if it["seat"] else None,
                             bed=Surface(**it["bed"]) if it["bed"] else None, params=it.get("params", {}))
                 objs.append(SceneObject(int(o["id"]), o["label"], float(o["x"]), float(o["y"]), float(o["yaw"]), item))
-            return cls(int(d["id"]), tuple(d["size"]), float(d["wall_height"]), objs)
+            scene = cls(int(d["id"]), tuple(d["size"]), float(d["wall_height"]), objs)
         except (KeyError, TypeError, ValueError) as e:
             raise ValueError(f"malformed scene description: {e!r}") from None
+        for o in scene.objects:
+            for what, label in (("label", o.label), ("item label", o.item.label)):
+                if label not in LABELS:
+                    raise ValueError(f"malformed scene description: object #{o.id} has the unknown {what} "
+                                     f"{label!r} (known: {', '.join(LABELS)})")
+        return scene
 
 
 # ---------------------------------------------------------------------------------------------

@@ -27,6 +27,7 @@ from .quantizer import ProductQuantizer
 
 
 EDGES = ("replicate", "zeros")
+MAX_ROOT_M = 1e4         # beyond 10 km, float32 positions step by about a millimetre: velocities lose their digits
 UPSAMPLES = ("transposed", "repeat_conv")
 
 
@@ -208,6 +209,10 @@ class MotionVQ(nn.Module):
     def features(self, root, rot6d):
         """Normalised features ``(B, T, F)`` of a motion, with input checks."""
         root, rot6d = check_motion(root, rot6d, batched=True)
+        far = float(root.abs().max())
+        if far > MAX_ROOT_M:
+            raise ValueError(f"root positions must lie within {MAX_ROOT_M:g} m of the origin (float32 steps grow "
+                             f"with the distance, and a frame's velocity rounds to nothing), got {far:g} m")
         dev = self.quantizer.codebooks.device               # inputs follow the model (CPU tensors, CUDA model)
         root, rot6d = root.to(dev), rot6d.to(dev)
         f = self.cfg.downsample

@@ -28,10 +28,22 @@ class CheckpointError(RuntimeError):
     """A checkpoint that is missing, corrupt, of another kind, or from another config."""
 
 
+def _non_finite(state: dict) -> list:
+    """The names of the floating-point tensors of ``state`` that hold NaN or inf."""
+    return [k for k, v in state.items() if isinstance(v, torch.Tensor) and v.is_floating_point()
+            and not torch.isfinite(v).all()]
+
+
 def save_checkpoint(path, kind: str, config: dict, model: torch.nn.Module, meta: dict | None = None) -> Path:
+    """Write ``model`` with its config, atomically; a model whose weights hold NaN or inf (a training run that
+    diverged) is refused, so that no cache ever hands it on."""
     path = Path(path)
     blob = {"kind": kind, "format": FORMAT, "config": dict(config),
             "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()}, "meta": dict(meta or {})}
+    bad = _non_finite(blob["state_dict"])
+    if bad:
+        raise CheckpointError(f"not writing {path}: the {kind} model's weights hold NaN or inf values "
+                              f"({', '.join(bad[:3])}{', ...' if len(bad) > 3 else ''}); its training diverged")
     return atomic_write(path, lambda p: torch.save(blob, p))  # a reader sees the old file or the new one
 
 
@@ -52,6 +64,10 @@ def load_checkpoint(path, kind: str, config: dict | None = None, defaults: dict 
         raise CheckpointError(f"{path} holds a {blob['kind']!r} model, expected {kind!r}")
     if blob.get("format") != FORMAT:
         raise CheckpointError(f"{path} has format {blob.get('format')}, this code reads format {FORMAT}")
+    bad = _non_finite(blob["state_dict"]) if isinstance(blob["state_dict"], dict) else []
+    if bad:
+        raise CheckpointError(f"{path} holds NaN or inf weights ({', '.join(bad[:3])}{', ...' if len(bad) > 3 else ''}): "
+                              f"delete it and train again")
     if defaults:
         blob["config"] = {**defaults, **blob["config"]}
     if config is not None and dict(blob["config"]) != dict(config):

@@ -327,10 +327,29 @@ def _ease(u):
     return u * u * (3 - 2 * u) * 0.5 + u * 0.5        # half linear, half smoothstep: arrives slowing down
 
 
+START_DEPTH_M = 0.05     # a start body reaching this deep into furniture is a start inside it
+
+
+def _check_start_clear(scene, root, rot6d):
+    """Refuse a start motion whose last frame stands inside furniture: every later segment would begin there."""
+    from data_synth.stats import body_surface_from_motion
+
+    if not scene.objects:
+        return
+    pts = body_surface_from_motion(root[-1:], rot6d[-1:])[0]
+    d = scene.sdf(pts)
+    if float(d.min()) < -START_DEPTH_M:
+        obj = min(scene.objects, key=lambda o: float(scene.sdf(pts, [o.id]).min()))
+        raise ValueError(f"the start motion ends inside {obj.label} #{obj.id} of room {scene.id} (a body point "
+                         f"{-float(d.min()) * 100:.0f} cm deep): start at a free spot (e.g. demo.start_motion(scene, seed))")
+
+
 def generate_long_term(scene, commands, vq, loco, inter, targets, start, config: LongTermConfig = LongTermConfig(),
                        seed: int = 0) -> LongMotion:
     """Carry out ``commands`` (``[(action, label)]``) in ``scene`` from ``start``, an initial motion
     ``(root (T0, 3), rot6d (T0, J, 6))`` of at least 2 frames in room coordinates."""
+    if len(commands) == 0:
+        raise CommandError("commands is empty: give at least one (action, label), e.g. [('sit', 'chair')]")
     resolve(scene, commands)
     seed = check_seed(seed)
     if start is None or not isinstance(start, (tuple, list)) or len(start) != 2 or len(start[0]) < 2:
@@ -340,6 +359,7 @@ def generate_long_term(scene, commands, vq, loco, inter, targets, start, config:
     if not bool(scene.contains_xy(root[-1, :2].numpy())):
         raise ValueError(f"the start motion ends at ({float(root[-1, 0]):.2f}, {float(root[-1, 1]):.2f}), outside room "
                          f"{scene.id} [0, {scene.size[0]:.2f}] x [0, {scene.size[1]:.2f}]")
+    _check_start_clear(scene, root, rot6d)
     plan = Planner(scene, vq, loco, inter, targets, config, seed)
     motion = LongMotion(root, rot6d)
     for action, label in commands:

@@ -64,19 +64,29 @@ def noncollision(scene_sdf, points: torch.Tensor) -> torch.Tensor:
     ``Scene``: then furniture *and walls* count (``Scene.solid``: a point beyond the room's
     rectangle is in a wall), so a motion that walks out of the room collides.
     """
-    if points.dim() != 3 or points.shape[-1] != 3:
-        raise ValueError(f"body points must be (T, P, 3), got {tuple(points.shape)}")
-    _finite("body points", points)
+    _check_points(points)
     if hasattr(scene_sdf, "solid"):
         return (~scene_sdf.solid(points)).float().mean(-1)
     return (scene_sdf(points) > 0).float().mean(-1)
 
 
 def min_distance(scene_sdf, points: torch.Tensor, object_ids=None) -> torch.Tensor:
-    """Per-frame minimum body-to-scene signed distance. ``(T, P, 3) -> (T,)``."""
-    _finite("body points", points)
+    """Per-frame minimum body-to-scene signed distance. ``(T, P, 3) -> (T,)``; a room without furniture
+    (or ``object_ids`` that name none) has no surface to be near: a clear error, not an infinite distance."""
+    _check_points(points)
+    if hasattr(scene_sdf, "objects") and not (scene_sdf.objects if object_ids is None else list(object_ids)):
+        raise ValueError("min_distance needs a scene with at least one object (this one has none, or object_ids "
+                         "is empty): the distance to furniture is not defined without furniture")
     sd = scene_sdf.sdf(points, object_ids) if hasattr(scene_sdf, "sdf") else scene_sdf(points)
     return sd.min(-1).values
+
+
+def _check_points(points):
+    if not isinstance(points, torch.Tensor) or points.dim() != 3 or points.shape[-1] != 3:
+        raise ValueError(f"body points must be a tensor (T, P, 3), got {tuple(getattr(points, 'shape', ()))}")
+    if points.shape[0] == 0 or points.shape[1] == 0:
+        raise ValueError(f"body points must hold at least one frame and one point, got {tuple(points.shape)}")
+    _finite("body points", points)
 
 
 CONTACT_M = 0.02          # HUMANISE's contact threshold (Sec. 4.1 [52]); PROX tables use 0.01
@@ -94,6 +104,8 @@ def path_error(root: torch.Tensor, path: torch.Tensor, factor: int = FRAMES_PER_
     """
     if root.shape[1] != path.shape[1] * factor:
         raise ValueError(f"{root.shape[1]} frames do not match a path of {path.shape[1]} steps x {factor}")
+    if path.shape[1] == 0:
+        raise ValueError("path_error needs at least one latent step, got a path of 0 steps (and 0 frames)")
     _finite("root", root), _finite("path", path)
     return (root[:, factor - 1::factor, :2] - path).norm(dim=-1).mean(-1)
 
@@ -151,7 +163,10 @@ def frechet_distance(a: torch.Tensor, b: torch.Tensor) -> float:
     return float(max(((mu1 - mu2) ** 2).sum() + np.trace(s1 + s2 - 2 * covmean), 0.0))
 
 
-def foot_skate(joints: torch.Tensor, fps: int = 30, heights=(0.09, 0.04)) -> float:
+FOOT_HEIGHTS = (0.09, 0.04)     # ankle, toe (m): 1 cm above their height when standing; lower counts as planted
+
+
+def foot_skate(joints: torch.Tensor, fps: int = 30, heights=FOOT_HEIGHTS) -> float:
     """Mean horizontal speed (m/s) of the ankle and toe joints over consecutive frames in which
     the joint stays low (ankle below ``heights[0]``, toe below ``heights[1]`` m: 1 cm above their
     height when standing, 0.08 and 0.03 m). A planted foot should not slide. ``joints (B, T, J, 3)``;

@@ -283,7 +283,15 @@ def _api_cases():
         c = dict(action=torch.zeros(B, dtype=torch.long), points=torch.zeros(B, N, 3),
                  point_labels=torch.zeros(B, N, dtype=torch.long), path=torch.zeros(B, 8, 2), goal=torch.zeros(B, 2))
         return Conditions(**{**c, **kw})
+    from data_synth.actions import generate_clip
+    from data_synth.navigation import OccupancyGrid
+    from data_synth.scene import Scene
+    from purposer_lite import metrics
+
     room = generate_scene(0, 0)
+    empty_room = Scene(1, (4.0, 4.0), 2.5, [])
+    relabelled = room.to_dict()
+    relabelled["objects"][0]["label"] = "spaceship"
     nan3 = np.array([[np.nan, 0.0, 0.0]])
     return {
         "empty batch": (lambda: sample(gpt, cond(B=0)), "empty batch"),
@@ -308,7 +316,25 @@ def _api_cases():
         "solid of NaN": (lambda: room.solid(nan3), "NaN"),
         "decode floats": (lambda: vq.decode(torch.zeros(1, 4, 3)), "integers"),
         "decode an empty batch": (lambda: vq.decode(torch.zeros(0, 4, 3, dtype=torch.long)), "B, T' >= 1"),
+        "encode a root 1e30 m away": (lambda: vq.encode(torch.full((1, 4, 3), 1e30), rest_pose(1, 4)),
+                                      "within 10000 m of the origin"),
+        "path error of 0 steps": (lambda: metrics.path_error(torch.zeros(1, 0, 3), torch.zeros(1, 0, 2)),
+                                  "at least one latent step"),
+        "min_distance of an empty room": (lambda: metrics.min_distance(empty_room, torch.zeros(1, 5, 3)),
+                                          "at least one object"),
+        "min_distance to no object": (lambda: metrics.min_distance(room, torch.zeros(1, 5, 3), []), "at least one object"),
+        "noncollision of no frames": (lambda: metrics.noncollision(room, torch.zeros(0, 5, 3)), "at least one frame"),
+        "min_distance of no points": (lambda: metrics.min_distance(room, torch.zeros(2, 0, 3)), "one point"),
+        "a clip of 8.5 frames": (lambda: generate_clip(room, OccupancyGrid(room), "idle", np.random.default_rng(0),
+                                                       frames=8.5), "whole number of frames"),
+        "an unknown furniture label": (lambda: Scene.from_dict(relabelled), "unknown label 'spaceship'"),
     }
+
+
+def rest_pose(B, T):
+    rot = torch.zeros(B, T, 22, 6)
+    rot[..., 0] = rot[..., 4] = 1
+    return rot
 
 
 @pytest.mark.parametrize("case", list(_api_cases()))
@@ -316,6 +342,48 @@ def test_bad_api_input_is_a_clear_error(case):
     call, match = _api_cases()[case]
     with pytest.raises(ValueError, match=match):
         call()
+
+
+def test_a_clip_needs_a_numpy_generator_and_a_dataset_names_its_splits(debug_dataset):
+    from data_synth.actions import generate_clip
+    from data_synth.navigation import OccupancyGrid
+    from data_synth.scene import generate_scene
+
+    room = generate_scene(0, 0)
+    for rng, name in ((3, "int"), (None, "NoneType")):
+        with pytest.raises(TypeError, match=f"rng must be a numpy Generator .*got {name}"):
+            generate_clip(room, OccupancyGrid(room), "idle", rng, frames=8)
+    with pytest.raises(KeyError, match="no split 'val' in this dataset; it has train, test"):
+        debug_dataset.clip("val", 0)
+
+
+def test_a_checkpoint_with_nan_weights_is_refused_on_write_and_on_read(tmp_path):
+    model = torch.nn.Linear(3, 2)
+    with torch.no_grad():
+        model.weight[0, 0] = float("nan")
+    with pytest.raises(CheckpointError, match="weight.*NaN or inf values.*diverged"):
+        save_checkpoint(tmp_path / "m.pt", "vq", {}, model)
+    assert not (tmp_path / "m.pt").exists()
+    # one written some other way (an older version, a damaged cache) is refused when read
+    torch.save({"kind": "vq", "format": load_checkpoint.__globals__["FORMAT"], "config": {}, "meta": {},
+                "state_dict": model.state_dict()}, tmp_path / "m.pt")
+    with pytest.raises(CheckpointError, match="holds NaN or inf weights \\(weight\\)"):
+        load_checkpoint(tmp_path / "m.pt", "vq")
+
+
+def test_long_term_refuses_no_commands_and_a_start_inside_furniture(scene):
+    from data_synth.stats import body_surface_from_motion
+    from purposer_lite.long_term import CommandError, generate_long_term
+
+    label = [o.label for o in scene.objects if "sit" in o.affordances][0]
+    obj = scene.objects_with(label)[0]
+    rot = rest_pose(1, 3)[0]
+    root = torch.tensor([[obj.x, obj.y, 0.95]] * 3)            # standing in the middle of it
+    assert float(scene.sdf(body_surface_from_motion(root, rot)).min()) < -0.05
+    with pytest.raises(CommandError, match="commands is empty"):
+        generate_long_term(scene, [], None, None, None, None, (root, rot))
+    with pytest.raises(ValueError, match=f"the start motion ends inside .* #\\d+ of room {scene.id}"):
+        generate_long_term(scene, [("sit", label)], None, None, None, None, (root, rot))
 
 
 def test_float64_and_integer_coordinates_are_accepted():
