@@ -13,7 +13,6 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .body_surface import surface_points
 from .skeleton import JOINT_INDEX as JI, NUM_JOINTS, REST_OFFSETS, SHIN, THIGH, forward_kinematics
 
 _OFF = REST_OFFSETS.double().numpy()
@@ -130,8 +129,3 @@ def pose(t: PoseTargets):
     Lt = torch.tensor(L, dtype=torch.float32)
     joints, grot = forward_kinematics(Lt, torch.tensor(t.root_pos, dtype=torch.float32))
     return dict(rot=L, joints=joints, grot=grot, reach_err=err)
-
-
-def body_points(posed) -> torch.Tensor:
-    """Body surface points ``(T, P, 3)`` of a :func:`pose` result."""
-    return surface_points(posed["joints"], posed["grot"])

@@ -266,8 +266,3 @@ class PointNet(nn.Module):
         sel = torch.gather(x, 1, win[..., None].expand(-1, -1, x.shape[-1]))   # (B, 2w, n_in)
         h = self.mlp(sel)                            # (B, 2w, 2w): channel c of winner c is the max
         return self.proj(torch.diagonal(h, dim1=1, dim2=2))
-
-
-def drop(cond: Conditions, **names) -> Conditions:
-    """A copy with some signals removed, e.g. ``drop(c, path=True)``."""
-    return replace(cond, **{k: None for k, v in names.items() if v})

@@ -50,19 +50,6 @@ def path_to_goal(scene, frame, start_xy, goal_xy, steps: int, speed: float = 1.1
     return torch.tensor(world_to_clip(pts, frame), dtype=torch.float32)[None]
 
 
-def check_path_in_room(scene, frame, path: torch.Tensor, margin: float = 0.0) -> None:
-    """Raise a ValueError naming the first path point (clip frame ``(B, T', 2)``) outside the room."""
-    from data_synth.frames import clip_to_world
-
-    world = clip_to_world(path.reshape(-1, 2), frame)
-    inside = scene.contains_xy(world, margin)
-    if not inside.all():
-        k = int(np.flatnonzero(~inside)[0])
-        x, y = world[k]
-        raise ValueError(f"path point {k} at ({x:.2f}, {y:.2f}) is outside room {scene.id} "
-                         f"[0, {scene.size[0]:.2f}] x [0, {scene.size[1]:.2f}]")
-
-
 def move_target(cond, shift) -> "Conditions":
     """A copy of ``cond`` whose target pose (every joint, at every step of ``target_mask``) and goal are
     moved by ``shift (2,)`` metres in the clip frame. The target's indices (``target_codes``) stay: a held

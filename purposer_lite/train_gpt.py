@@ -12,7 +12,7 @@ from data_synth.actions import ACTIONS
 
 from . import distributed
 from .autoencoder import MotionVQ
-from .checkpoint import CheckpointError, load_checkpoint, load_state, model_digest
+from .checkpoint import CheckpointError, model_digest
 from .conditioning import TargetSteps, conditions_from_split
 from .gpt import GPTConfig, PurposerGPT, fit_odometry, step_displacements, step_weights
 from .training import budget, default_device, one_cycle, train_or_load
@@ -184,15 +184,6 @@ def train_gpt(model: PurposerGPT, idx: torch.Tensor, split: dict, cfg: GPTTrainC
             on_step(step, {"nll": last})
     model.eval()
     return dict(train_seconds=time.perf_counter() - t0, steps=cfg.steps, final_nll=last, batch_per_rank=cfg.batch_size // world.size)
-
-
-def load_gpt(path, config: GPTConfig | None = None) -> PurposerGPT:
-    blob = load_checkpoint(path, "gpt", None if config is None else config.to_dict())
-    try:
-        cfg = GPTConfig(**blob["config"])
-    except (TypeError, ValueError) as e:
-        raise CheckpointError(f"{path} has an unknown gpt config: {e}") from None
-    return load_state(PurposerGPT(cfg), blob, path)
 
 
 def pretrained_gpt(ds, vq: MotionVQ, vq_path: str, cfg: GPTConfig, train: GPTTrainConfig | None = None,
