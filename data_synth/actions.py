@@ -301,10 +301,9 @@ def _final_hold(rng) -> int:
 
     No longer: with holds up to 49 frames, a 64-frame sit clip could start with the body already
     lowering onto the seat, where its first frames decide where it ends and the target pose has
-    nothing left to say; on such clips (the root settled before latent step 12, 18 % of the test
-    sit / lie clips) the interaction model moved its end 0.40 cm per cm its target moved, against
-    0.78 on the clips that still walk there, and it learned from them that the target matters less.
-    With the cap, its slope over all test sit / lie clips went from 0.69 to 0.81 (tiny, seed 0)."""
+    nothing left to say; on such clips the interaction model followed its target much less than on the
+    clips that still walk there, and it learned from them that the target matters less; the cap raised its
+    follow slope (``docs/results/notes.md``)."""
     return int(rng.integers(1, 7)) if rng.random() < 0.6 else int(rng.integers(7, 19))
 
 

@@ -37,7 +37,7 @@ CAPSULES: tuple[Capsule, ...] = (
     _bone("chest", "spine2", "spine3", 0.12),
     Capsule("upper_chest", "spine3", (0.0, 0.0, -0.07), (0.0, 0.0, -0.03), 0.11),   # up to the shoulders
     _bone("neck", "spine3", "neck", 0.05),                                          # up to the skull's base
-    Capsule("head", "neck", (0.03, 0.0, 0.04), (0.03, 0.0, 0.05), 0.085),            # top 4.5 cm above the crown
+    Capsule("head", "neck", (0.03, 0.0, 0.04), (0.03, 0.0, 0.05), 0.085),            # top 0.045 m above the crown
     _bone("left_thigh", "left_hip", "left_knee", 0.075),
     _bone("right_thigh", "right_hip", "right_knee", 0.075),
     _bone("left_shin", "left_knee", "left_ankle", 0.055),

@@ -27,7 +27,7 @@ def _lying_heel_drop() -> float:
     """How far (m) a body lying on its back has its ankles below its hip joints, along the body's forward
     axis, so that the legs slope down onto the mattress and the heels rest level with the back (both in the
     rest pose's surface). Without it the legs lie in line with the hip joints, which sit ``HIP_FORWARD``
-    in front of the pelvis joint, and float some 10 cm above the mattress: only the trunk touches it."""
+    in front of the pelvis joint, and float above the mattress: only the trunk touches it."""
     from .body_surface import CAPSULES, SURFACE_CAPSULE
     from .skeleton import rest_joints
 

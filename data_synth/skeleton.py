@@ -13,9 +13,9 @@ in ``../shared/mocap``; a second CMU subject has nearly the same lengths),
 scaled so that its legs are as long as ours. Bone directions are kept when a
 BVH is retargeted onto this body and bone lengths become ours
 (``purposer_lite/mocap/retarget.py``), so a body shaped like the capture's
-loses little in the move: the retarget error on that take was 5.6 cm with our
-earlier, taller trunk (shoulders 0.43 m above the pelvis against CMU's 0.31)
-and is about 1.3 cm with this one (``bench mocap``; docs/results). The body
+loses little in the move: far less than with our earlier, taller trunk
+(shoulders 0.43 m above the pelvis against CMU's 0.31; ``bench mocap`` gives the
+retarget error, docs/results). The body
 surface used by the physics metrics is a set of capsules on these bones
 (``body_surface.py``), standing in for the SMPL mesh of the paper.
 """

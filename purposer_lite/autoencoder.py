@@ -41,10 +41,8 @@ class VQConfig:
     downsample: int = FRAMES_PER_STEP   # f = T / T' (the paper uses 2, Sec. 3.5)
     beta: float = 0.25       # weight of the commitment term (VQ-VAE's value)
     # what the convolutions read beyond a clip's ends: "replicate" (its first / last frame again) or "zeros".
-    # A sit / lie clip ends holding still, and zeros there stand for the mean pose: tiny preset, data version 6,
-    # seed 0, the test sit / lie clips rebuilt within 2 cm of their object 0.944 -> 0.995 (lie 0.88 -> 0.99),
-    # their final frames 3.84 -> 3.64 cm from the clips'; a training step 92.5 -> 93.6 ms (medians of 5 x 30 steps,
-    # alternated). Checkpoints from before this field decode with "zeros"
+    # A sit / lie clip ends holding still, and zeros there stand for the mean pose: replicated edges rebuild the
+    # held final poses closer (docs/results/notes.md). Checkpoints from before this field decode with "zeros"
     edge: str = "replicate"
     # how the decoder turns each latent step into f frames: "transposed" (a transposed convolution, kernel ==
     # stride == f: each of the f frames from its own weights, so neighbouring frames of one step can differ in
@@ -82,8 +80,7 @@ class TimeConv(nn.Conv1d):
 
     The weights and their initialisation are ``nn.Conv1d``'s (so are checkpoints); the product reads the
     ``kernel`` taps side by side, ``(B, T, kernel C) @ (kernel C, C_out)``. On 2 CPU cores that is faster than
-    torch's convolution kernels at these sizes (a 3-tap layer of 128 channels over 64 frames, forward and
-    backward, batch 32: 8.5 -> 5.6 ms), and a tiny training step goes from 104 to 94 ms. ``pad``:
+    torch's convolution kernels at these sizes (``docs/results/notes.md``). ``pad``:
     ``"causal"`` (on the left only: output t sees inputs <= t), ``"same"`` (both sides) or ``"none"``; ``edge``:
     what the padding holds, ``"zeros"`` (as ``nn.Conv1d``) or ``"replicate"`` (the first / last frame again)."""
 

@@ -170,8 +170,8 @@ def bench_mocap(args) -> dict:
 def _over_pretraining(args, ds, splits, wd: float, default_err: float) -> dict:
     """``mpjpe_cm_finetuned`` from the default auto-encoder and from those pretrained with each of
     ``args.pretrain_seeds`` (the same config, on ``ds``; trained and cached on first use), each fine-tuned as
-    the default one is. One pretraining is one draw: on the CMU take of ``bench mocap`` the figure ran from
-    3.4 to 4.5 cm over five of them."""
+    the default one is. One pretraining is one draw, and the figure varies from one to the next
+    (``docs/results/notes.md``)."""
     import statistics
 
     from .train_vq import VQTrainConfig, evaluate_vq, finetune_vq, pretrained_vq

@@ -150,8 +150,8 @@ def pose_codes(vq, root: torch.Tensor, rot6d: torch.Tensor, hold: int = 16) -> t
     (clip frame): the pose held still for ``hold`` frames, encoded, last latent step.
 
     A held pose is what the end of a sit or lie clip looks like, so these are close to the
-    indices the real final step gets (on the tiny preset's test sit / lie clips, 98 % of books
-    agree with ``hold=16``; fewer frames leave the causal encoder's window half empty)."""
+    indices the real final step gets (nearly every book agrees with ``hold=16``; fewer frames leave the
+    causal encoder's window half empty)."""
     if root.dim() != 2 or root.shape[-1] != 3 or rot6d.dim() != 3 or rot6d.shape[0] != root.shape[0]:
         raise ValueError(f"a target pose is root (B, 3) and rot6d (B, J, 6), got {tuple(root.shape)} and "
                          f"{tuple(rot6d.shape)}")
@@ -208,7 +208,7 @@ class TargetSteps:
     and the last step with ``p_last``. Targets only at the last step would teach the model one fact
     per clip; waypoints teach it, at many steps, that the body goes where the target is; and half
     the clips keep the pattern it is sampled with (a target 31 steps away, none in between: with
-    waypoints in every clip, the interaction model's samples ended 26 cm from their target).
+    waypoints in every clip, the interaction model's samples ended far from their target).
     The last step's indices (``target_codes``) stay where the last step is in T; intermediate
     steps carry none (-1).
 

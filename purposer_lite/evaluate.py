@@ -1,7 +1,7 @@
 """Sampling-based evaluation of a conditioned GPT on clips from test scenes (Sec. 4.1's metrics).
 
 ``evaluate_gpt`` returns, on one sample per test clip: NLL (nats per index), path and
-target errors, non-collision, contact at 2 cm and 1 cm, foot skating, FD_static (with a
+target errors, non-collision, contact within 2 cm and within 1 cm, foot skating, FD_static (with a
 pose prior), and APD on joints and markers from K=20 samples of ``apd_cases`` clips.
 """
 from __future__ import annotations
@@ -128,7 +128,7 @@ def bodies(root: torch.Tensor, rot6d: torch.Tensor):
 def motion_metrics(ds, split: str, data: dict, root, rot6d, path=None, prior=None, recon_rot6d=None) -> dict:
     """Metrics of motions ``root (B, T, 3)``, ``rot6d (B, T, J, 6)``, motion b made for clip b of
     ``data`` (a split, or a subset of one, of ``ds``): path and target errors, non-collision, contact
-    at 2 and 1 cm (sit / lie clips, final frame, target object), foot skating, FD_static.
+    within 2 cm and within 1 cm (sit / lie clips, final frame, target object), foot skating, FD_static.
 
     FD_static is measured against the clips' real frames (``fd_static``, as in the paper) and,
     given ``recon_rot6d``, against the auto-encoder's reconstructions of the same clips

@@ -107,7 +107,7 @@ class Budget:
 BUDGETS = {
     "full": Budget(gpt_steps=1800, max_clips=None, apd_cases=10),
     "small": Budget(gpt_steps=400, max_clips=200, apd_cases=5, post_steps=40),
-    "notebook": Budget(gpt_steps=200, max_clips=100, apd_cases=4, post_steps=30),   # notebook 08, about 3 minutes
+    "notebook": Budget(gpt_steps=200, max_clips=100, apd_cases=4, post_steps=30),   # notebook 08
     "tiny": Budget(gpt_steps=30, max_clips=24, apd_cases=2, vq_steps=40, prior_steps=50, post_steps=5),  # smoke tests
 }
 
@@ -153,7 +153,7 @@ def table1(ds, budget: Budget = BUDGETS["full"], seed: int = 0, retrain: bool = 
         ev = evaluate_gpt(gpt, vq, ds, idx=test_idx, first_pose=r.first, prior=prior, max_clips=budget.max_clips,
                           apd_cases=budget.apd_cases, seed=seed)
         follow = {}
-        if cfg.target != "none":       # move the target (or goal and path end) by 15 cm: does the motion follow?
+        if cfg.target != "none":       # move the target (or goal and path end): does the motion follow? (evaluate.condition_following)
             fo = condition_following(gpt, vq, ds, seed=seed, first_pose=r.first, max_clips=budget.max_clips)
             key = "target_follow_" if cfg.target == "pose" else "goal_follow_"
             follow = dict(follow_slope=fo[key + "slope"], follow_lateral_cm=fo[key + "lateral_cm"])
@@ -177,7 +177,7 @@ def _paper(p):
 
 
 def table2(ds, budget: Budget = BUDGETS["full"], seed: int = 0, retrain: bool = False, progress: bool = True) -> list[dict]:
-    """The same samples before and after the post-processing optimisation (contact at 1 cm, as in the paper)."""
+    """The same samples before and after the post-processing optimisation (contact within 1 cm, as in the paper)."""
     from .evaluate import _SplitView, diversity, evaluate_gpt, motion_metrics
     from .post_optim import PostOptConfig, optimise
     from .train_gpt import encode_split

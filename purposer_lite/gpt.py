@@ -23,39 +23,27 @@ Our addition, ``target_code`` (on in the interaction configuration): the target 
 enters as the auto-encoder's indices of that pose held still (``conditioning.pose_codes``),
 embedded with the GPT's own token embeddings, next to ``W_f p``. A linear map of joint
 positions tells the model roughly where to end; the indices tell it *which tokens* end
-there, and copying a token is what a GPT does well. On the tiny preset this lowers the
-interaction model's final-frame error and raises its contact rate (Table 1, rows 8 and 9).
+there, and copying a token is what a GPT does well (Table 1, rows 8 and 9).
 
 Our second addition, ``odometry`` (on in both configurations): the input of step t also carries
 where the tokens ``z_0 .. z_{t-1}`` have taken the body, ``p_t = sum_{s<t} d(z_s)``, with ``d`` a
-fixed per-book, per-code displacement fitted to the training set by least squares
-(``fit_odometry``; 3.4 cm off after 32 steps on the tiny preset's test clips, the auto-encoder's own
-decoding 2.8 cm), and, as feature-level conditioning (Eq. 3), where the conditions want the body
-seen from there: the path's point of step t minus ``p_t``, the next target's pelvis (the next step
-of T) minus ``p_t``, and the steps left until it. A token sequence encodes velocities; to end at a
-target the model must know how far it has come, and summing 30 token embeddings in its head is
-beyond a 3-layer GPT trained on 2,500 clips (without it, the interaction model's samples ended
-38 cm from their target pose and moved 0.45 cm for every cm the target moved). The offsets also
-enter saturated, ``tanh(10 d)`` (and ``tanh(30 d)`` for the path), through a small MLP: the last few
-centimetres decide where a body sits, and a linear map of metres weighs them by their size (tiny
-preset, interaction model, seed 0: the samples' end moved 0.81 cm per cm of target with a linear
-map, 0.84 with these). In sampling ``p_t`` is the table's estimate from the sampled tokens
-(``odometry_sample="tokens"``) or, for the interaction model (``"decoder"``, ``sampling.decoded_position``),
-the auto-encoder's decoding of the tokens sampled so far, read at the end of step t-2, plus the table's
-step t-1 (the decoder has seen no step after t-1 yet, and those still move its last frames). On the tiny
-preset's test sit / lie clips that reading lies 0.2-0.8 cm from the whole sequence's decoding where the
-table drifts 0.8-2.4 cm, and the interaction model's samples end 5.5 cm from their target pose instead of
-6.0 (GPT sampling seeds 0-2, the same weights). In training it is the same estimate
-(``odometry_train="tokens"``, the locomotion model) or where the data's body really was (``"data"``,
-``step_displacements``, the interaction model): then the model learns that the offsets it reads are
-exact and steers by them rather than discounting them as noise (0.84 -> 0.88 cm per cm, see there).
-Training on the decoding of the data's own tokens instead, so that training reads what sampling reads,
-was worse (6.3-6.8 cm against 5.5-5.7 from the target pose, seeds 0-2): that decoding carries the
-auto-encoder's 2.4 cm of error, and the offset to the target it gives never reaches zero. Not for the
-locomotion model: its path gives an offset at every step, which it learns to copy, and the table's 3 cm
-of drift at test time then costs it 0.8 nats
-of likelihood (1.04 -> 1.86) for a path error it already keeps under 2 cm. It is causal in the tokens:
-``p_t`` reads steps before t only.
+fixed per-book, per-code displacement fitted to the training set by least squares (``fit_odometry``),
+and, as feature-level conditioning (Eq. 3), where the conditions want the body seen from there: the
+path's point of step t minus ``p_t``, the next target's pelvis (the next step of T) minus ``p_t``, and
+the steps left until it. A token sequence encodes velocities; to end at a target the model must know
+how far it has come, and summing tens of token embeddings in its head is beyond a small GPT. The
+offsets enter saturated, ``tanh(10 d)`` (and ``tanh(30 d)`` for the path), through a small MLP: the
+last few centimetres decide where a body sits, and a linear map of metres weighs them by their size.
+In sampling ``p_t`` is the table's estimate from the sampled tokens (``odometry_sample="tokens"``) or,
+for the interaction model (``"decoder"``, ``sampling.decoded_position``), the auto-encoder's decoding of
+the tokens sampled so far, read at the end of step t-2, plus the table's step t-1 (the decoder has seen
+no step after t-1 yet, and those still move its last frames): the decoding drifts less than the table.
+In training it is the same estimate (``odometry_train="tokens"``, the locomotion model) or where the
+data's body really was (``"data"``, ``step_displacements``, the interaction model): then the model learns
+that the offsets it reads are exact and steers by them rather than discounting them as noise. The
+locomotion model keeps the table's estimate: its path gives an offset at every step, which it learns to
+copy, and it would be misled by an estimate better in training than in sampling. It is causal in the
+tokens: ``p_t`` reads steps before t only. What each choice measured is in ``docs/results/notes.md``.
 """
 from __future__ import annotations
 
@@ -164,22 +152,18 @@ class GPTConfig:
         with the target pose also given as indices (``target_code``, our addition: Table 1 row 9) and odometry,
         trained on where the data's body really went (``odometry_train="data"``) and sampled reading where the
         auto-encoder's decoding of the steps so far puts it (``odometry_sample="decoder"``, see the module docstring).
-        (Its overfitting is held back by ``GPTTrainConfig.corrupt``, not dropout, whose masks cost 10 % of
-        a CPU training step.)
+        Its overfitting is held back by ``GPTTrainConfig.corrupt``, not dropout, whose masks slow a CPU step.
 
         Trained on the sit, lie and stand-up clips only (the planner asks it for nothing else), with the loss of
-        late steps weighted up to 25 times the first's (``late_weight``, see :func:`step_weights`): the last
-        steps decide where the body ends and whether it touches its seat. Tiny preset (data version 5), seed 0,
-        the 197 test sit / lie clips, one sample each: trained on every clip with even weights, the samples' final
-        frame was 9.0 cm from the target pose (pelvis 7.1 cm off in xy) and touched the object in 84 % of clips; on
-        these clips 7.3 cm (5.8) and 86 %; with the weights too 6.4 cm (4.7) and 91 % (90 % with the samples of
-        seed 1). The price, on the sit, lie and stand-up test clips: NLL 1.35 -> 1.40 and FD_static to the
-        auto-encoder's reconstructions 0.083 -> 0.108 (the poses of the way there are a little less like the
-        data's). Table 1's row 9 keeps the conditioning and trains like the other rows."""
+        late steps weighted up to 10 times the first's (``late_weight``, see :func:`step_weights`): the last
+        steps decide where the body ends and whether it touches its seat. Weighted more steeply, the walk there
+        gets too small a share of the loss and its feet slide; evenly, the body ends farther from its target.
+        Table 1's row 9 keeps the conditioning and trains like the other rows. What each choice measured is in
+        ``docs/results/notes.md``."""
         return cls(**{**dict(scene="prompt", action="prompt", target="pose", target_via="stream", target_code=True,
                              odometry=True, odometry_train="data", odometry_sample="decoder",
                              train_actions=("sit", "lie", "stand_up"),
-                             late_weight=25.0), **kw})
+                             late_weight=10.0), **kw})
 
 
 class SelfAttention(nn.Module):
@@ -245,7 +229,7 @@ class PurposerGPT(nn.Module):
             # displacement (m, clip frame) of the body during a step, per book and code: fitted to the data
             # (``fit_odometry``) before training, stored with the weights; summed over books
             self.register_buffer("odo_table", torch.zeros(cfg.groups, cfg.codes, 2))
-            # an MLP, not one linear map: a linear map of offsets in metres weighs a 5 cm miss a twentieth of a 1 m one
+            # an MLP, not one linear map: a linear map of offsets in metres weighs a small miss by its size
             self.odo_enc = nn.Sequential(nn.Linear(ODO_DIM, C), nn.GELU(), nn.Linear(C, C))
         self.blocks = nn.ModuleList(Block(cfg, causal=True) for _ in range(cfg.n_layer))
         self.ln_f = nn.LayerNorm(C)
@@ -307,7 +291,7 @@ class PurposerGPT(nn.Module):
         to_path = path[:, sl] - pos if path is not None else torch.zeros_like(pos)
         h = has[:, sl, None].float()
         to_q = (q[:, sl] - pos.repeat(1, 1, 2)) * h
-        gq, gp1, gp2 = ODO_GAINS                     # near the goal a few cm decide: the same offsets, saturating
+        gq, gp1, gp2 = ODO_GAINS                     # near the goal the last centimetres decide: the same offsets, saturating
         return torch.cat([pos, to_path, to_q, to_q / tau[:, sl, None], tau[:, sl, None] / self.cfg.steps * h, h,
                           torch.tanh(gq * to_q), torch.tanh(gp1 * to_path), torch.tanh(gp2 * to_path)], -1)
 
@@ -511,9 +495,9 @@ def step_weights(steps: int, late_weight: float) -> torch.Tensor:
     1 at the first step and ``late_weight`` at the last (``GPTConfig.late_weight``).
 
     Weighted evenly, a clip's likelihood is mostly that of the way there: a body that walks well and ends
-    3 cm above its seat loses little of it. The ramp is quadratic, slow at first and steep at the end: with 25,
-    the weight is about 7 at mid-clip and 15 at three quarters, and the first half of the steps keeps a sixth
-    of the total."""
+    a little above its seat loses little of it. The ramp is quadratic, slow at first and steep at the end.
+    Weighted too steeply, the way there is learnt badly: the first steps, where the body walks up to its
+    seat, get too small a share of the loss, and their feet slide (``docs/results/notes.md``)."""
     if steps < 1:
         raise ValueError(f"steps must be >= 1, got {steps}")
     t = torch.arange(steps, dtype=torch.float32) / max(steps - 1, 1)
@@ -526,11 +510,9 @@ def step_displacements(root: torch.Tensor, steps: int) -> torch.Tensor:
     reads in training with ``GPTConfig.odometry_train="data"``.
 
     In sampling the odometry can only estimate the body's position from the tokens (``fit_odometry``'s
-    table, about 3 cm off after 32 steps). Trained on that estimate, the model learns that its reading
-    of the offset to the target is that noisy and discounts it; trained on where the body really went,
-    it learns that the offset is exact and steers by it (tiny preset, interaction model, seed 0: the
-    samples' end moved 0.88 cm per cm of target against 0.84, and ended 7.2 cm from the target's pelvis
-    against 8.6)."""
+    table, which drifts). Trained on that estimate, the model learns that its reading of the offset to the
+    target is that noisy and discounts it; trained on where the body really went, it learns that the offset
+    is exact and steers by it (the measurements are in ``docs/results/notes.md``)."""
     if root.dim() != 3 or steps < 1 or root.shape[1] < steps or root.shape[1] % steps:
         raise ValueError(f"root {tuple(root.shape)} does not make {steps} latent steps")
     f = root.shape[1] // steps

@@ -168,8 +168,8 @@ FOOT_HEIGHTS = (0.09, 0.04)     # ankle, toe (m): 1 cm above their height when s
 
 def foot_skate(joints: torch.Tensor, fps: int = 30, heights=FOOT_HEIGHTS) -> float:
     """Mean horizontal speed (m/s) of the ankle and toe joints over consecutive frames in which
-    the joint stays low (ankle below ``heights[0]``, toe below ``heights[1]`` m: 1 cm above their
-    height when standing, 0.08 and 0.03 m). A planted foot should not slide. ``joints (B, T, J, 3)``;
+    the joint stays low (ankle below ``heights[0]``, toe below ``heights[1]`` m: a centimetre
+    above their heights when standing, 0.08 and 0.03 m). A planted foot should not slide. ``joints (B, T, J, 3)``;
     returns 0 when no foot is ever that low."""
     from data_synth.stats import FOOT_JOINTS
 

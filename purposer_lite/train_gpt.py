@@ -20,7 +20,7 @@ from .training import budget, default_device, one_cycle, train_or_load
 
 @dataclass(frozen=True)
 class GPTTrainConfig:
-    steps: int = field(default_factory=lambda: budget(1800))   # about 2 minutes on 2 CPU cores, tiny preset
+    steps: int = field(default_factory=lambda: budget(1800))   # scaled by $PURPOSER_LITE_BUDGET (training.budget)
     batch_size: int = 32
     lr: float = 2e-3
     weight_decay: float = 0.01
@@ -31,33 +31,17 @@ class GPTTrainConfig:
     @classmethod
     def locomotion(cls, **kw) -> "GPTTrainConfig":
         """1000 steps: the walking model follows its path and its goal long before the interaction model has
-        learnt where to end and how to touch its seat. Tiny preset, data version 6, seed 0 (``bench gpt``, the walk
-        and idle test clips): 1800 steps gave goal-follow slope 0.948, path error 1.39 cm, in 177 s; 1000 steps
-        0.948 and 1.61 cm in 107 s; 800 steps 0.949 and 1.78 cm, but in ``bench long`` one walk of 47 cm path
-        error (at most 9.5 cm with 1000 steps)."""
+        learnt where to end and how to touch its seat (fewer steps left one walk of ``bench long`` far off its
+        path; the measurements are in ``docs/results/notes.md``)."""
         return cls(**{"steps": budget(1000), **kw})
 
     @classmethod
     def interaction(cls, **kw) -> "GPTTrainConfig":
-        """The default 1800 steps (at 1400, the final frame's target error 6.4 -> 7.2 cm and contact 0.91 -> 0.86,
-        tiny preset, data version 6, seed 0), with 70 % of the past steps read as random indices instead of half,
-        and a learning rate of 3e-3 instead of 2e-3. The more of its past a model cannot trust, the more it steers
-        by what it can: the odometry and the target pose. Tiny preset, data version 6, one training each, the
-        test sit / lie clips, one sample each at sampling seeds 0 / 1 (decoder odometry): corrupt 0.5 (the
-        default) 5.32 / 5.41 cm from the target pose, contact 0.949 / 0.939; corrupt 0.3 7.9-8.1 cm; 0.7 4.58 /
-        4.40 cm, 0.954 / 0.904; 0.85 4.31 / 4.31 cm, 0.929 / 0.914; 0.7 with lr 3e-3 4.04 / 4.16 cm, 0.959 /
-        0.924 (lr 3e-3 alone 5.05 / 5.07, 2400 steps 5.38 / 5.23). The price is smoothness and likelihood: foot
-        skating 0.83 -> 0.95 m/s on these clips (0.85: 1.10), jerk 0.049 -> 0.054, NLL of the clean test indices
-        1.45 -> 1.83 nats (a model taught to doubt its past gives the true next index less mass). These were
-        measured on 931f902's auto-encoder. On eee2ce4's (the same config, float round-off
-        apart) ``bench gpt`` seed 0 gives 4.33 cm and contact 0.878 (0.868-0.883 at sampling seeds 0-3); the old
-        training, 5.45 cm and 0.888; corrupt 0.6 with lr 3e-3, 4.95 cm and 0.883. Contact moves by about 0.05
-        from one auto-encoder or training to the next. What raised it was the auto-encoder's edges
-        (``VQConfig.edge="replicate"``, 223ee49): with this config ``bench gpt`` gives 4.63 / 4.36 cm and contact
-        0.944 / 0.949 at GPT seeds 0 / 1 (data version 6); on data version 7, where a lying body also rests
-        its heels on the mattress, 4.19 / 4.00 cm and contact 0.970 / 0.965. Tried on the zero-edged
-        auto-encoder and left out (sampling seeds 0-2): the last 8 steps of the past never corrupted, 5.5-5.7 cm
-        and contact 0.87-0.88; lie clips drawn 2-3 times as often, 4.1-4.8 cm and 0.87-0.91."""
+        """The default step budget, with seven in ten of the past steps read as random indices instead of half (``corrupt``), and a
+        learning rate of 3e-3 instead of 2e-3. The more of its past a model cannot trust, the more it steers by
+        what it can: the odometry and the target pose. The price is smoothness and likelihood: a model taught
+        to doubt its past gives the true next index less mass, and its feet slide more (``docs/results/notes.md``
+        has what each setting measured)."""
         return cls(**{"corrupt": 0.7, "lr": 3e-3, **kw})
 
     @classmethod

@@ -33,7 +33,7 @@ from .quantizer import ProductQuantizer
 
 @dataclass(frozen=True)
 class VQTrainConfig:
-    steps: int = field(default_factory=lambda: budget(2000))   # about 3 minutes on 2 CPU cores, tiny preset
+    steps: int = field(default_factory=lambda: budget(2000))   # scaled by $PURPOSER_LITE_BUDGET (training.budget)
     batch_size: int = 32
     lr: float = 3e-3
     w_pos: float = 20.0
@@ -43,13 +43,8 @@ class VQTrainConfig:
     reset_every: int = 50       # dead-code reset period (steps); 0 disables
     seed: int = 0
     # sit and lie clips are drawn this many times as often as the others: their last frames are what contact
-    # and target error judge, and a lying body is the hardest pose to rebuild. Tiny, seed 0, weight 1 / 2 / 3:
-    # the reconstructions of the test sit / lie clips within 2 cm of their object 0.924 / 0.949 / 0.980 (lie
-    # 0.867 / 0.880 / 0.960), their final frames 4.29 / 3.78 / 3.58 cm from the clips', test MPJPE
-    # 2.43 / 2.45 / 2.36 cm; walks' final frames 3.71 / 4.50 / 4.40 cm. What counts is the interaction GPT's
-    # samples (bench gpt, GPT seeds 0 and 1): contact 0.909, 0.904 / 0.939, 0.954 / 0.914, 0.929, target error
-    # 6.44, 6.36 / 6.20, 5.56 / 6.34, 5.73 cm: 2 is best there, so 2 it is. 1: every clip alike. (All with
-    # zero-padded convolutions; with VQConfig.edge="replicate", weight 2 rebuilds 0.995 of them within 2 cm.)
+    # and target error judge, and a lying body is the hardest pose to rebuild. 1: every clip alike. 2 gave the
+    # interaction GPT's samples the best contact and target error (docs/results/notes.md)
     interaction_weight: float = 2.0
 
     def __post_init__(self):
@@ -139,9 +134,8 @@ def decay_groups(model: MotionVQ, weight_decay: float) -> list:
     """AdamW parameter groups: ``weight_decay`` on the weight matrices of the conv nets, none on the biases
     and the codebooks. A code stands for the encoder outputs near it; decaying it towards zero would pull it
     away from them (and a bias is an offset, not a capacity to restrain), the usual exception for embeddings
-    and biases. On the CMU take of ``bench mocap``, fine-tune seeds 0 / 1 / 2 / 3: 3.50 / 3.52 / 3.67 / 3.63 cm
-    held out with every parameter decayed (mean 3.58), 3.41 / 3.46 / 3.61 / 3.44 (mean 3.48) with the matrices
-    alone."""
+    and biases; on a CMU take's held-out windows the matrices alone decayed do better than every parameter
+    (docs/results/notes.md)."""
     decayed = lambda name, p: p.dim() >= 2 and not name.startswith("quantizer.")
     named = list(model.named_parameters())
     return [dict(params=[p for n, p in named if decayed(n, p)], weight_decay=weight_decay),
@@ -244,13 +238,8 @@ def evaluate_vq(model: MotionVQ, split: dict, batch_size: int = 256) -> dict:
                 codes_used_frac=ProductQuantizer.usage_fraction(idx, K).tolist())
 
 
-# AdamW's weight decay in a fine-tune. On the CMU take of ``bench mocap`` (300 steps, its train windows with
-# their time-scaled and mirrored copies, the tiny auto-encoder of data version 7), the held-out error at
-# fine-tune seeds 0 / 1 / 2 / 3 was 4.14 / 3.66 / 4.12 / 3.59 cm (mean 3.88) with none, 3.50 / 3.52 / 3.67 /
-# 3.63 (mean 3.58) with 1.0; seed 0 with 0.5 / 0.7 / 1.5 / 2.0: 3.82 / 3.70 / 3.77 / 3.93. Decay towards the
-# pretrained weights instead (an L2 pull, 1e-3 .. 1e-1) made it worse: 4.71 .. 6.45 cm. (All of these with every
-# parameter decayed; on the matrices alone, :func:`decay_groups`, 1.0 gives 3.41 / 3.46 / 3.61 / 3.44, 1.5 at
-# seeds 0 / 1 3.49 / 3.56.)
+# AdamW's weight decay in a fine-tune: it keeps a take learnt almost by heart from its train windows lower on
+# held-out ones; decay towards the pretrained weights instead made it worse (docs/results/notes.md)
 FINETUNE_WEIGHT_DECAY = 1.0
 
 
@@ -262,11 +251,9 @@ def finetune_vq(model: MotionVQ, split: dict, steps: int | None = None, lr: floa
 
     The normaliser is refitted to ``split`` by default: real motion moves joints that synthetic motion
     keeps almost still, and their features, divided by the synthetic data's tiny spread, swamp the loss
-    (on the CMU take of ``bench mocap``: 300 steps reach 4.7-5.1 cm on held-out windows with a refitted
-    normaliser, 27 cm with the synthetic one). No dead-code resets: the codebooks are kept. The weights
+    (``bench mocap`` measures it). No dead-code resets: the codebooks are kept. The weights
     decay towards zero (``weight_decay``, :data:`FINETUNE_WEIGHT_DECAY`): a take of a few seconds is
-    learnt almost by heart (under 1 cm on its train windows), and the decay keeps the held-out error
-    lower (figures at :data:`FINETUNE_WEIGHT_DECAY`).
+    learnt almost by heart, and the decay keeps the held-out error lower.
     """
     import copy
 

@@ -62,8 +62,8 @@ def device_arg(text: str) -> torch.device:
 def one_cycle(opt, lr: float, steps: int, warmup: float):
     """A one-cycle learning-rate schedule over ``steps``, warming up for the fraction ``warmup``.
 
-    torch's ``OneCycleLR`` divides by zero when the warm-up is exactly one step (20 steps at 5 %,
-    10 at 10 %), so short runs warm up over at least 1.5 steps."""
+    torch's ``OneCycleLR`` divides by zero when the warm-up is exactly one step (20 steps at ``warmup=0.05``,
+    10 at 0.1), so short runs warm up over at least 1.5 steps."""
     pct = min(max(warmup, 1.5 / steps), 0.9) if steps > 1 else warmup
     return torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=steps, pct_start=pct)
 

@@ -11,11 +11,8 @@ standing height and moves under 0.2 m/s.
 For fine-tuning on one take, :func:`take_splits` also cuts train windows from time-scaled copies of the
 take's train part (:func:`time_scaled`, ``speeds``): the same movements played faster and slower, so that
 a short take shows its movements at more than one tempo. The copies are made from the frames before the
-first test window only, and the test windows are never scaled. What they buy depends on the model: on the
-CMU take of ``bench mocap`` (300 steps, fine-tune seeds 0 / 1 / 2), held-out error 4.42 / 4.63 / 4.63 cm
-against 5.15 / 5.06 / 5.12 cm without them, starting from one tiny auto-encoder, but 4.92 / 4.60 / 4.83
-against 4.79 / 4.78 / 4.81 cm from the one of fe522f6 (sit and lie clips drawn twice as often): a gain of
-0.5 cm, then none. ``speeds=()`` turns them off. The train split also holds the :func:`mirrored` images of
+first test window only, and the test windows are never scaled. What they buy depends on the pretrained
+model (``docs/results/notes.md``). ``speeds=()`` turns them off. The train split also holds the :func:`mirrored` images of
 all of these windows (``mirror=False`` turns them off): a movement made with one hand or foot is then also seen
 made with the other (figures in :func:`take_splits`).
 """
@@ -41,7 +38,7 @@ from data_synth.skeleton import ANKLE_HEIGHT, JOINT_INDEX, JOINT_NAMES, forward_
 
 from .retarget import FPS, ImportedMotion, import_bvh, resample
 
-# playback speeds of the train part's time-scaled copies (1.6: 60 % faster); see the module docstring
+# playback speeds of the train part's time-scaled copies (1.6: played 1.6 times as fast); see the module docstring
 SPEEDS = (0.6, 0.75, 0.9, 1.1, 1.3, 1.6)
 
 ROOM_MARGIN = 1.0          # metres of floor between the take's farthest pelvis position and a wall
@@ -190,12 +187,8 @@ def take_splits(motion: ImportedMotion, cfg: WindowConfig = WindowConfig(), seed
     scaled or mirrored.
 
     Mirror images double what a short take shows: a movement made with the right hand is also seen made
-    with the left. On the CMU take of ``bench mocap`` (300 steps, the default tiny auto-encoder, data
-    version 6), the held-out error after the fine-tune was 4.82 / 4.44 cm with them against 5.58 / 5.23 cm
-    without (``--seed`` 0 / 1). On data version 7 (our body with CMU proportions) the fine-tune on all of
-    these reaches 4.14 / 3.66 cm, against 4.17 / 4.37 cm on the take's own windows alone (neither copies nor
-    mirror images); with the fine-tune's weight decay (``train_vq.FINETUNE_WEIGHT_DECAY``, on the weight
-    matrices) 3.41 / 3.46 cm, against 4.24 / 4.59 cm on the own windows alone (docs/results/bench_mocap.json).
+    with the left; with the copies they lower the held-out error of a fine-tune (``bench mocap``;
+    ``docs/results/notes.md``).
     """
     cfg.validate()
     recs, _ = window_records(motion, 0, cfg, seed)

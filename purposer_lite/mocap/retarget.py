@@ -378,7 +378,7 @@ def _proportions_only(source: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
     alone make when bone directions are kept. A segment runs from a matched joint to its nearest matched
     ancestor (spine3 -> shoulder where the file has no collar), its length our rest pose's. Not a bound a
     rigid body reaches: our pelvis cannot point its three bones along three source bones that meet at
-    other angles (on the CMU take that costs 15-17 degrees each, and about 1.6 cm of the mean)."""
+    other angles (docs/results/notes.md)."""
     ours = rest_joints().double()
     pos = torch.full_like(source, float("nan"))
     pos[:, 0] = source[:, 0]
@@ -418,7 +418,7 @@ def to_bvh(root, rot6d, fps: int = FPS, order: str = "ZYX", names: dict | None =
     chans[0] = ("Xposition", "Yposition", "Zposition") + chans[0]
     offsets = REST_OFFSETS.double().numpy() @ A
     ends = {}
-    for j in range(NUM_JOINTS):                       # an End Site on every leaf, 5 cm along its bone
+    for j in range(NUM_JOINTS):                       # an End Site on every leaf, 0.05 m along its bone
         if j not in PARENTS:
             d = _unit(offsets[j]) if np.linalg.norm(offsets[j]) > 0 else np.array([0, 1.0, 0])
             ends[j] = 0.05 * d
