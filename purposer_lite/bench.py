@@ -355,8 +355,8 @@ def bench_long(args) -> dict:
                 bounds_cm=dict(LONG_BOUNDS_CM))
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m purposer_lite.bench", description="purposer-lite benchmarks")
+def main(argv=None, prog: str = "python -m purposer_lite.bench") -> int:
+    p = argparse.ArgumentParser(prog=prog, description="purposer-lite benchmarks")
     sub = p.add_subparsers(dest="cmd", required=True)
     v = sub.add_parser("vq", help="train the motion auto-encoder with a fixed seed and budget, evaluate on test scenes")
     v.add_argument("--data", required=True, help="dataset directory (python -m data_synth build --out DIR)")

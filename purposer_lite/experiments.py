@@ -280,8 +280,8 @@ TABLE2_MD = [("optim", "optim"), ("nll", "NLL"), ("paper_nll", "paper NLL"), ("a
              ("foot_skate", "skate m/s"), ("jerk", "jerk m/frame³"), ("optim_seconds", "optim s")]
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m purposer_lite.experiments",
+def main(argv=None, prog: str = "python -m purposer_lite.experiments") -> int:
+    p = argparse.ArgumentParser(prog=prog,
                                 description="Table 1 (conditioning ablation) and Table 2 (post-optimisation) on synthetic data")
     p.add_argument("table", choices=("table1", "table2"))
     p.add_argument("--out", required=True, help="directory for tableN.csv and tableN.md")

@@ -81,8 +81,8 @@ def run(a) -> dict:
                 test=test, max_rank_gap=gap)
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m purposer_lite.train", description=__doc__,
+def main(argv=None, prog: str = "python -m purposer_lite.train") -> int:
+    p = argparse.ArgumentParser(prog=prog, description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("stage", choices=("vq", "gpt", "targets"))
     p.add_argument("--data", required=True, help="dataset directory (python -m data_synth build --out DIR)")

@@ -40,3 +40,24 @@ def test_bad_input_exits_nonzero_without_traceback(tmp_path):
     f.write_text("x")
     r = run("build", "--out", str(f), "--preset", "debug")
     assert r.returncode != 0 and "Traceback" not in r.stderr and "not a directory" in r.stderr
+
+
+def test_one_command_line_runs_every_stage(tmp_path, capsys):
+    """``python -m purposer_lite COMMAND`` reaches each stage's command line, with its own name in the help, and
+    refuses an unknown command; the module entry points (``python -m purposer_lite.bench``) still work."""
+    import pytest
+
+    from purposer_lite.__main__ import COMMANDS, main
+
+    assert set(COMMANDS) == {"train", "bench", "table", "mocap"}
+    for name in COMMANDS:
+        with pytest.raises(SystemExit) as e:
+            main([name, "--help"])
+        assert e.value.code == 0 and f"usage: python -m purposer_lite {name}" in capsys.readouterr().out
+    assert main(["train", "vq", "--data", str(tmp_path / "missing")]) == 1
+    assert "no dataset directory" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        main(["frobnicate"])
+    assert e.value.code == 2 and "invalid choice: 'frobnicate'" in capsys.readouterr().err
+    r = subprocess.run([sys.executable, "-m", "purposer_lite.bench", "--help"], capture_output=True, text=True)
+    assert r.returncode == 0 and "usage: python -m purposer_lite.bench" in r.stdout

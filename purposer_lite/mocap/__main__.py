@@ -12,11 +12,11 @@ import sys
 from data_synth.checks import positive_int, seed_arg
 
 
-def main(argv=None) -> int:
+def main(argv=None, prog: str = "python -m purposer_lite.mocap") -> int:
     from .dataset import WindowConfig, import_dataset
     from .retarget import JOINT_MAPS, import_bvh, retarget_error
 
-    ap = argparse.ArgumentParser(prog="python -m purposer_lite.mocap", description=__doc__,
+    ap = argparse.ArgumentParser(prog=prog, description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="cmd", required=True)
     im = sub.add_parser("import", help="write windows of BVH takes as a dataset folder")
