@@ -14,9 +14,10 @@ import numpy as np
 import torch
 
 from data_synth.actions import generate_clip
-from data_synth.dataset import load_or_build
 from data_synth.checks import check_seed
+from data_synth.dataset import load_or_build
 from data_synth.files import atomic_write_text, check_writable
+from data_synth.locomotion import FPS
 from data_synth.navigation import OccupancyGrid
 from data_synth.stats import body_surface_from_motion
 
@@ -103,7 +104,7 @@ def motion_report(ds, scene, motion) -> dict:
     inter = [s for s in segs if "contact_002" in s]
     q = metrics.beside_data(metrics.motion_quality(motion.root, motion.rot6d, jump_p99=p99), data_quality(ds))
     quality = {k: round(v, 5) if isinstance(v, float) else v for k, v in q.items()}
-    return dict(frames=len(motion.root), seconds_of_motion=round(len(motion.root) / 30, 2),
+    return dict(frames=len(motion.root), seconds_of_motion=round(len(motion.root) / FPS, 2),
                 foot_skate=quality["foot_skate"], jerk_ratio=quality.get("jerk_ratio"), quality=quality,
                 seam_jump_cm=round(100 * max(seam), 3) if seam else 0.0,
                 seam_jumps_cm=[round(100 * v, 3) for v in seam],

@@ -20,6 +20,7 @@ import numpy as np
 from data_synth.body_surface import CAPSULES
 from data_synth.checks import check_motion
 from data_synth.files import atomic_write_text
+from data_synth.locomotion import FPS
 from data_synth.rotations import _matrix_to_quat
 from data_synth.skeleton import JOINT_INDEX
 from data_synth.viewer import COLORS, capsule_mesh, pose_motion
@@ -49,7 +50,7 @@ def _capsule_meshes():
     return out
 
 
-def motion_payload(scene, root, rot6d, paths=(), ghosts=(), fps: int = 30, title: str = "purposer-lite") -> dict:
+def motion_payload(scene, root, rot6d, paths=(), ghosts=(), fps: int = FPS, title: str = "purposer-lite") -> dict:
     root, rot6d = check_motion(root, rot6d)
     if not isinstance(fps, int) or fps <= 0:
         raise ValueError(f"fps must be a positive integer, got {fps!r}")
@@ -119,7 +120,7 @@ show(0); requestAnimationFrame(loop);
 """
 
 
-def export_html(path, scene, root, rot6d, paths=(), ghosts=(), title="purposer-lite", fps: int = 30) -> Path:
+def export_html(path, scene, root, rot6d, paths=(), ghosts=(), title="purposer-lite", fps: int = FPS) -> Path:
     """Write a self-contained HTML page that plays the motion in its room (works offline)."""
     data = motion_payload(scene, root, rot6d, paths, ghosts, fps, str(title))
     # inside <script>, JSON must not contain "</": escape <, > and & as JSON's own \u escapes (same value)
@@ -129,7 +130,7 @@ def export_html(path, scene, root, rot6d, paths=(), ghosts=(), title="purposer-l
     return atomic_write_text(path, page)
 
 
-def export_gif(path, scene, root, rot6d, every: int = 4, fps: int = 30, paths=(), title: str = "") -> Path:
+def export_gif(path, scene, root, rot6d, every: int = 4, fps: int = FPS, paths=(), title: str = "") -> Path:
     """A GIF of the motion (matplotlib 3D, every ``every``-th frame, Pillow writer)."""
     import matplotlib
 

@@ -6,6 +6,7 @@ import numpy as np
 import torch
 
 from data_synth.frames import world_to_clip
+from data_synth.locomotion import FPS
 from data_synth.navigation import OccupancyGrid, resample_path
 
 from .autoencoder import MotionVQ
@@ -33,7 +34,7 @@ def clip_context(ds, split: str, i: int, vq: MotionVQ):
     return cond, first
 
 
-def path_to_goal(scene, frame, start_xy, goal_xy, steps: int, speed: float = 1.1, fps: int = 30, factor: int = FRAMES_PER_STEP,
+def path_to_goal(scene, frame, start_xy, goal_xy, steps: int, speed: float = 1.1, fps: int = FPS, factor: int = FRAMES_PER_STEP,
                  grid: OccupancyGrid | None = None) -> torch.Tensor:
     """An A* path from ``start_xy`` to ``goal_xy`` (room coordinates) as a path condition
     ``(1, steps, 2)`` in the clip frame: one point per latent step, walked at ``speed`` m/s

@@ -34,6 +34,7 @@ from data_synth.checks import check_motion, check_seed
 from data_synth.dataset import DatasetConfig, scene_crop
 from data_synth.frames import frame_of, motion_to_clip, world_to_clip
 from data_synth.furniture import AFFORDANCES, LABELS
+from data_synth.locomotion import FPS
 from data_synth.navigation import OccupancyGrid, PathError, resample_path
 from data_synth.rotations import matrix_to_rot6d, rot6d_to_matrix, slerp
 
@@ -207,15 +208,15 @@ class Planner:
         goal_xy = np.asarray(goal_xy, float)
         remaining = lambda s: float(np.hypot(*(_at(dense, arc, s) - goal_xy)))            # straight-line, m
         s0 = 0.0
-        v0 = float((motion.root[-1, :2] - motion.root[-2, :2]).norm()) * 30 if len(motion.root) > 1 else 0.0
+        v0 = float((motion.root[-1, :2] - motion.root[-2, :2]).norm()) * FPS if len(motion.root) > 1 else 0.0
         for _ in range(self.cfg.max_clips):
             if remaining(s0) <= stop + 0.05 or s0 >= arc[-1] - 0.02:
                 return
             # where the path is at the end of each step: accelerate from v0 to the pace; a leg that would
             # pass the end of the walk slows down to it instead
-            t = np.arange(1, self.steps) * self.f / 30.0
+            t = np.arange(1, self.steps) * self.f / FPS
             v = np.minimum(v0 + (self.cfg.speed - v0) * np.clip(t / self.cfg.ramp, 0, 1), self.cfg.speed)
-            s = s0 + np.cumsum(np.r_[v[0], (v[1:] + v[:-1]) / 2] * self.f / 30.0)
+            s = s0 + np.cumsum(np.r_[v[0], (v[1:] + v[:-1]) / 2] * self.f / FPS)
             end = arc[-1] if stop == 0 else _arc_within(dense, arc, goal_xy, stop)
             if s[-1] >= end:
                 s = s0 + (end - s0) * _ease(t / t[-1])

@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import torch
 
+from data_synth.locomotion import FPS
+
 from .features import FRAMES_PER_STEP
 
 
@@ -166,7 +168,7 @@ def frechet_distance(a: torch.Tensor, b: torch.Tensor) -> float:
 FOOT_HEIGHTS = (0.09, 0.04)     # ankle, toe (m): 1 cm above their height when standing; lower counts as planted
 
 
-def foot_skate(joints: torch.Tensor, fps: int = 30, heights=FOOT_HEIGHTS) -> float:
+def foot_skate(joints: torch.Tensor, fps: int = FPS, heights=FOOT_HEIGHTS) -> float:
     """Mean horizontal speed (m/s) of the ankle and toe joints over consecutive frames in which
     the joint stays low (ankle below ``heights[0]``, toe below ``heights[1]`` m: a centimetre
     above their heights when standing, 0.08 and 0.03 m). A planted foot should not slide. ``joints (B, T, J, 3)``;
@@ -205,7 +207,7 @@ def heading_changes_deg(rot6d_root: torch.Tensor) -> torch.Tensor:
     return torch.rad2deg(torch.remainder(d + math.pi, 2 * math.pi) - math.pi).abs()
 
 
-def contact_foot_speed(joints: torch.Tensor, foot_contact: torch.Tensor, fps: int = 30) -> float:
+def contact_foot_speed(joints: torch.Tensor, foot_contact: torch.Tensor, fps: int = FPS) -> float:
     """Mean horizontal speed (m/s) of each foot's ankle and toe over consecutive frames in which that foot is
     labelled planted (``foot_contact (B, T, 2)`` bool, left / right). 0 when no foot is ever planted."""
     from data_synth.stats import foot_skate as labelled
@@ -215,7 +217,7 @@ def contact_foot_speed(joints: torch.Tensor, foot_contact: torch.Tensor, fps: in
     return labelled(joints, foot_contact.bool(), fps)[0]
 
 
-def foot_speeds(joints: torch.Tensor, fps: int = 30) -> torch.Tensor:
+def foot_speeds(joints: torch.Tensor, fps: int = FPS) -> torch.Tensor:
     """Each ankle's horizontal speed (m/s) from one frame to the next, ``(B, T, J, 3) -> (B, T-1, 2)`` (left,
     right): the trace a plot of foot plants draws."""
     from data_synth.stats import FOOT_JOINTS
@@ -232,7 +234,7 @@ def frame_jumps(joints: torch.Tensor) -> torch.Tensor:
 GLITCH_FACTOR = 3.0     # a frame whose largest joint jump is over this many times the data's p99 jump is a glitch
 
 
-def motion_quality(root, rot6d, foot_contact=None, jump_p99: float | None = None, fps: int = 30) -> dict:
+def motion_quality(root, rot6d, foot_contact=None, jump_p99: float | None = None, fps: int = FPS) -> dict:
     """How a motion moves: ``root (B, T, 3)`` and ``rot6d (B, T, J, 6)`` (or one motion, ``(T, 3)``,
     ``(T, J, 6)``), T >= 4.
 

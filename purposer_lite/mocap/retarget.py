@@ -46,6 +46,7 @@ import torch
 from scipy.spatial.transform import Rotation, Slerp
 
 from data_synth.checks import check_motion
+from data_synth.locomotion import FPS   # the data's frame rate: takes are resampled to it
 from data_synth.rotations import matrix_to_rot6d, rot6d_to_matrix
 from data_synth.skeleton import (ANKLE_HEIGHT, JOINT_INDEX, JOINT_NAMES, NUM_JOINTS, PARENTS, REST_OFFSETS,
                                  forward_kinematics, rest_joints)
@@ -53,7 +54,6 @@ from data_synth.skeleton import (ANKLE_HEIGHT, JOINT_INDEX, JOINT_NAMES, NUM_JOI
 from .bvh import BVH, BVHError, ORDERS, matrix_to_euler, read_bvh, write_bvh
 from .bvh import forward_kinematics as bvh_forward_kinematics
 
-FPS = 30
 FOOT_REST_HEIGHT = {"left_ankle": ANKLE_HEIGHT, "right_ankle": ANKLE_HEIGHT,   # standing on the floor
                     "left_foot": ANKLE_HEIGHT - 0.05, "right_foot": ANKLE_HEIGHT - 0.05}
 
