@@ -135,6 +135,15 @@ def forward_kinematics(
     return torch.stack(glob_p, dim=-2), torch.stack(glob_R, dim=-3)
 
 
+def motion_fk(root: torch.Tensor, rot6d: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Forward kinematics of a motion as the data stores it: root ``(..., 3)`` and local rotations in 6D
+    ``(..., J, 6)`` (projected to rotation matrices) -> joints ``(..., J, 3)`` and global rotations
+    ``(..., J, 3, 3)``. The one place a 6D motion becomes joints."""
+    from .rotations import rot6d_to_matrix
+
+    return forward_kinematics(rot6d_to_matrix(rot6d), root)
+
+
 def rest_joints() -> torch.Tensor:
     """Joint positions of the T-pose with the pelvis at the origin, ``(J, 3)``."""
     eye = torch.eye(3).expand(NUM_JOINTS, 3, 3)

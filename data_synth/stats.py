@@ -25,15 +25,14 @@ from .body_surface import surface_points
 from .dataset import SyntheticDataset
 from .frames import clip_to_world
 from .locomotion import FPS
-from .rotations import rot6d_to_matrix
-from .skeleton import JOINT_INDEX, forward_kinematics
+from .skeleton import JOINT_INDEX, motion_fk
 
 FOOT_JOINTS = ((JOINT_INDEX["left_ankle"], JOINT_INDEX["left_foot"]), (JOINT_INDEX["right_ankle"], JOINT_INDEX["right_foot"]))
 
 
 def body_surface_from_motion(root: torch.Tensor, rot6d: torch.Tensor) -> torch.Tensor:
     """``(..., T, 3)``, ``(..., T, J, 6)`` -> body surface points ``(..., T, P, 3)``."""
-    joints, grot = forward_kinematics(rot6d_to_matrix(rot6d), root)
+    joints, grot = motion_fk(root, rot6d)
     return surface_points(joints, grot)
 
 

@@ -13,7 +13,7 @@ import trimesh
 
 from .body_surface import CAPSULES
 from .scene import POINT_LABELS, Scene
-from .skeleton import JOINT_INDEX, NUM_JOINTS, forward_kinematics
+from .skeleton import JOINT_INDEX, NUM_JOINTS, motion_fk
 
 COLORS = {"floor": "#d8d4cc", "wall": "#bfc6cc", "chair": "#c0803a", "couch": "#4f7cac", "bed": "#8f6bb3",
           "table": "#8c6d4f", "desk": "#6d8c4f", "cabinet": "#9a9a9a", "none": "#cccccc"}
@@ -30,15 +30,13 @@ def _to_tensor(x):
 
 def pose_motion(root, rot6d):
     """``root (T, 3)``, ``rot6d (T, J, 6)`` -> joints ``(T, J, 3)`` and global rotations ``(T, J, 3, 3)``."""
-    from .rotations import rot6d_to_matrix
-
     root, rot6d = _to_tensor(root).float(), _to_tensor(rot6d).float()
     if root.dim() == 1:
         root, rot6d = root[None], rot6d[None]
     if rot6d.shape[-2:] != (NUM_JOINTS, 6) or root.shape[:-1] != rot6d.shape[:-2]:
         raise ValueError(f"expected root (T, 3) and rot6d (T, {NUM_JOINTS}, 6), got {tuple(root.shape)} and "
                          f"{tuple(rot6d.shape)}")
-    return forward_kinematics(rot6d_to_matrix(rot6d), root)
+    return motion_fk(root, rot6d)
 
 
 def capsule_mesh(cap):

@@ -117,10 +117,9 @@ def reconstruction_quality(vq: MotionVQ, ds, split: str = "test") -> dict:
 def bodies(root: torch.Tensor, rot6d: torch.Tensor):
     """Joints ``(..., T, J, 3)`` and markers ``(..., T, M, 3)`` of motions."""
     from data_synth.body_surface import markers
-    from data_synth.rotations import rot6d_to_matrix
-    from data_synth.skeleton import forward_kinematics
+    from data_synth.skeleton import motion_fk
 
-    joints, grot = forward_kinematics(rot6d_to_matrix(rot6d), root)
+    joints, grot = motion_fk(root, rot6d)
     return joints, markers(joints, grot)
 
 

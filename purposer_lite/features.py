@@ -35,7 +35,7 @@ from torch import nn
 from data_synth.checks import check_motion
 from data_synth.frames import heading
 from data_synth.rotations import matrix_to_rot6d, rot6d_to_matrix, rot_z
-from data_synth.skeleton import NUM_JOINTS, forward_kinematics
+from data_synth.skeleton import NUM_JOINTS, motion_fk
 
 ROOTS = ("heading", "world")
 FEATURE_DIMS = {"heading": 5 + 6 * NUM_JOINTS, "world": 3 + 6 * NUM_JOINTS}
@@ -86,7 +86,7 @@ def features_to_motion(feat: torch.Tensor, start_xy: torch.Tensor | None = None,
 
 def motion_joints(root: torch.Tensor, rot6d: torch.Tensor) -> torch.Tensor:
     """Joint positions ``(B, T, J, 3)`` by forward kinematics (6D is projected to rotations)."""
-    return forward_kinematics(rot6d_to_matrix(rot6d), root)[0]
+    return motion_fk(root, rot6d)[0]
 
 
 class Normalizer(nn.Module):

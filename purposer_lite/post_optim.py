@@ -26,7 +26,7 @@ from data_synth.body_surface import surface_points
 from data_synth.checks import check_motion
 from data_synth.frames import boxes_to_clip
 from data_synth.rotations import matrix_to_rot6d, rot6d_to_matrix
-from data_synth.skeleton import forward_kinematics
+from data_synth.skeleton import motion_fk
 from data_synth.stats import FOOT_JOINTS
 
 
@@ -92,7 +92,7 @@ def batched_sdf(points: torch.Tensor, C, H, Y) -> torch.Tensor:
 
 
 def _body(root, rot6d, stride):
-    joints, grot = forward_kinematics(rot6d_to_matrix(rot6d), root)
+    joints, grot = motion_fk(root, rot6d)
     return joints, surface_points(joints, grot)[..., ::stride, :]
 
 
