@@ -13,6 +13,7 @@ from .autoencoder import MotionVQ
 from .conditioning import Conditions, conditions_from_split
 from .features import FRAMES_PER_STEP
 from .gpt import PurposerGPT
+from .long_term import WALK_RAMP, WALK_SPEED
 from .sampling import sample
 
 
@@ -34,7 +35,7 @@ def clip_context(ds, split: str, i: int, vq: MotionVQ):
     return cond, first
 
 
-def path_to_goal(scene, frame, start_xy, goal_xy, steps: int, speed: float = 1.1, fps: int = FPS, factor: int = FRAMES_PER_STEP,
+def path_to_goal(scene, frame, start_xy, goal_xy, steps: int, speed: float = WALK_SPEED, fps: int = FPS, factor: int = FRAMES_PER_STEP,
                  grid: OccupancyGrid | None = None) -> torch.Tensor:
     """An A* path from ``start_xy`` to ``goal_xy`` (room coordinates) as a path condition
     ``(1, steps, 2)`` in the clip frame: one point per latent step, walked at ``speed`` m/s
@@ -44,7 +45,7 @@ def path_to_goal(scene, frame, start_xy, goal_xy, steps: int, speed: float = 1.1
     dense = resample_path(route, 400)
     seg = np.r_[0, np.cumsum(np.linalg.norm(np.diff(dense, axis=0), axis=1))]
     t = (np.arange(steps) + 1) * factor / fps                                  # time at the end of each step
-    ramp = 0.5                                                                 # seconds to reach full speed
+    ramp = WALK_RAMP                                                           # seconds to reach full speed
     s = np.where(t < ramp, 0.5 * speed * t**2 / ramp, speed * (t - ramp / 2))
     s = np.minimum(s, seg[-1])
     pts = np.stack([np.interp(s, seg, dense[:, 0]), np.interp(s, seg, dense[:, 1])], -1)

@@ -45,6 +45,8 @@ from .sampling import sample
 from .targets import sample_targets
 
 COMMAND_ACTIONS = ("sit", "lie", "walk")
+WALK_SPEED = 1.1    # m/s along a path given to the locomotion model (the dataset walks at 1-1.6 m/s)
+WALK_RAMP = 0.5     # s to reach that speed from a standstill, and to stop at the end of a walk
 
 
 @dataclass(frozen=True)
@@ -53,8 +55,8 @@ class LongTermConfig:
 
     candidates: int = 4        # samples per clip, the one nearest to its path / target kept (1: no choice at all)
     temperature: float = 1.0   # sampling temperature of both GPTs (1: the trained distribution)
-    speed: float = 1.1         # m/s along the path given to the locomotion model (the dataset walks at 1-1.6 m/s)
-    ramp: float = 0.5          # s to reach that speed from a standstill, and to stop at the end of a walk
+    speed: float = WALK_SPEED  # m/s along the path given to the locomotion model
+    ramp: float = WALK_RAMP    # s to reach it from a standstill, and to stop at the end of a walk
     approach: float = 1.0      # m from the target where the interaction clip takes over (its data start 0.3-2.5 m away)
     seam_fade: int = 8         # frames over which the decoder's miss of the last observed frame fades out (``meet``)
     points: int = 8192         # points sampled on the room once; every clip sees a crop of them, as in training
