@@ -32,7 +32,7 @@ from data_synth.actions import ACTIONS
 from data_synth.scene import POINT_LABELS
 from data_synth.skeleton import NUM_JOINTS
 
-from .features import FRAMES_PER_STEP
+from .features import FRAMES_PER_STEP, step_ends
 
 TARGET_DIM = NUM_JOINTS * 3
 COORDINATES = ("points", "path", "target", "goal")       # in metres; the other fields are labels, indices, a mask
@@ -186,7 +186,7 @@ def conditions_from_split(split: dict, steps: int, idx=None, factor: int = FRAME
     B, T = root.shape[:2]
     if T != steps * factor:
         raise ValueError(f"{T} frames do not make {steps} latent steps of {factor} frames")
-    path = root[:, factor - 1::factor, :2]                                   # (B, T', 2)
+    path = step_ends(root, factor)[..., :2]                                  # (B, T', 2)
     target = torch.zeros(B, steps, TARGET_DIM)
     target[:, -1] = joints[:, -1].flatten(-2)
     mask = torch.zeros(B, steps, dtype=torch.bool)
@@ -220,7 +220,7 @@ class TargetSteps:
         joints = split["joints"]
         if joints.shape[1] != steps * factor:
             raise ValueError(f"{joints.shape[1]} frames do not make {steps} latent steps of {factor} frames")
-        self.step_joints = joints[:, factor - 1::factor].flatten(-2)          # (N, T', J*3): each step's last frame
+        self.step_joints = step_ends(joints, factor).flatten(-2)             # (N, T', J*3): each step's last frame
         self.codes, self.p_step, self.p_last, self.p_only_last = codes, p_step, p_last, p_only_last
 
     def apply(self, cond: Conditions, rows: torch.Tensor, generator: torch.Generator) -> Conditions:

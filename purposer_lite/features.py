@@ -44,6 +44,12 @@ FEATURE_DIM = FEATURE_DIMS["heading"]
 FRAMES_PER_STEP = 2     # f = T / T': frames per latent step (the paper uses 2, Sec. 3.5); VQConfig.downsample's default
 
 
+def step_ends(x: torch.Tensor, factor: int = FRAMES_PER_STEP) -> torch.Tensor:
+    """The last frame of each latent step, ``(B, T, ...) -> (B, T / factor, ...)``: where a step's body is, for
+    the path, the odometry and the targets alike (the causal encoder's step t has read up to that frame)."""
+    return x[:, factor - 1::factor]
+
+
 def _check_root(root_rep: str):
     if root_rep not in ROOTS:
         raise ValueError(f"the root's features must be one of {', '.join(ROOTS)}, got {root_rep!r}")

@@ -58,7 +58,7 @@ from data_synth.checks import check_sizes
 from data_synth.skeleton import JOINT_INDEX
 
 from .conditioning import TARGET_DIM, Conditions, PointNet
-from .features import FRAMES_PER_STEP
+from .features import FRAMES_PER_STEP, step_ends
 
 FEET = [JOINT_INDEX["left_ankle"], JOINT_INDEX["right_ankle"]]
 ODO_DIM = 22      # odometry features per step: position, to the path, to the next target's pelvis and feet, the same per step left,
@@ -516,7 +516,7 @@ def step_displacements(root: torch.Tensor, steps: int) -> torch.Tensor:
     if root.dim() != 3 or steps < 1 or root.shape[1] < steps or root.shape[1] % steps:
         raise ValueError(f"root {tuple(root.shape)} does not make {steps} latent steps")
     f = root.shape[1] // steps
-    pos = root[:, f - 1::f, :2]
+    pos = step_ends(root, f)[..., :2]
     return torch.diff(pos, dim=1, prepend=torch.zeros_like(pos[:, :1]))
 
 

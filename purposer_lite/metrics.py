@@ -25,7 +25,7 @@ import torch
 
 from data_synth.locomotion import FPS
 
-from .features import FRAMES_PER_STEP
+from .features import FRAMES_PER_STEP, step_ends
 
 
 def _finite(name, x):
@@ -109,7 +109,7 @@ def path_error(root: torch.Tensor, path: torch.Tensor, factor: int = FRAMES_PER_
     if path.shape[1] == 0:
         raise ValueError("path_error needs at least one latent step, got a path of 0 steps (and 0 frames)")
     _finite("root", root), _finite("path", path)
-    return (root[:, factor - 1::factor, :2] - path).norm(dim=-1).mean(-1)
+    return (step_ends(root, factor)[..., :2] - path).norm(dim=-1).mean(-1)
 
 
 def target_error(joints: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
