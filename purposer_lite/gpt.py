@@ -155,15 +155,16 @@ class GPTConfig:
         Its overfitting is held back by ``GPTTrainConfig.corrupt``, not dropout, whose masks slow a CPU step.
 
         Trained on the sit, lie and stand-up clips only (the planner asks it for nothing else), with the loss of
-        late steps weighted up to 10 times the first's (``late_weight``, see :func:`step_weights`): the last
-        steps decide where the body ends and whether it touches its seat. Weighted more steeply, the walk there
-        gets too small a share of the loss and its feet slide; evenly, the body ends farther from its target.
+        late steps weighted up to 25 times the first's (``late_weight``, see :func:`step_weights`): the last
+        steps decide where the body ends and whether it touches its seat. The price is the walk there, which
+        gets a small share of the loss and whose feet slide; a milder ramp slides less in ``bench gpt`` but ends
+        the planner's interactions farther from their targets.
         Table 1's row 9 keeps the conditioning and trains like the other rows. What each choice measured is in
         ``docs/results/notes.md``."""
         return cls(**{**dict(scene="prompt", action="prompt", target="pose", target_via="stream", target_code=True,
                              odometry=True, odometry_train="data", odometry_sample="decoder",
                              train_actions=("sit", "lie", "stand_up"),
-                             late_weight=10.0), **kw})
+                             late_weight=25.0), **kw})
 
 
 class SelfAttention(nn.Module):
