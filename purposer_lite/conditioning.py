@@ -174,6 +174,18 @@ def with_target_codes(cond: Conditions, vq, root: torch.Tensor, rot6d: torch.Ten
     return replace(cond, target_codes=torch.where(mask, codes[:, None], -1))   # (B, T', G), -1: no target
 
 
+def target_at_last_step(joints: torch.Tensor, steps: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """A target pose ``joints (B, J, 3)`` placed at the last of ``steps`` latent steps, the pattern of generation
+    (Sec. 3.3: "we chose the last pose"): ``target (B, T', TARGET_DIM)`` (zeros elsewhere) and
+    ``target_mask (B, T')`` (True at the last step only)."""
+    B = joints.shape[0]
+    target = torch.zeros(B, steps, TARGET_DIM)
+    target[:, -1] = joints.flatten(-2)
+    mask = torch.zeros(B, steps, dtype=torch.bool)
+    mask[:, -1] = True
+    return target, mask
+
+
 def conditions_from_split(split: dict, steps: int, idx=None, factor: int = FRAMES_PER_STEP, vq=None) -> Conditions:
     """Training-time context of dataset clips: the ground-truth path, final pose and position.
 
@@ -187,10 +199,7 @@ def conditions_from_split(split: dict, steps: int, idx=None, factor: int = FRAME
     if T != steps * factor:
         raise ValueError(f"{T} frames do not make {steps} latent steps of {factor} frames")
     path = step_ends(root, factor)[..., :2]                                  # (B, T', 2)
-    target = torch.zeros(B, steps, TARGET_DIM)
-    target[:, -1] = joints[:, -1].flatten(-2)
-    mask = torch.zeros(B, steps, dtype=torch.bool)
-    mask[:, -1] = True
+    target, mask = target_at_last_step(joints[:, -1], steps)
     cond = Conditions(points=split["points"][sel], point_labels=split["point_labels"][sel].long(),
                       action=split["action"][sel], path=path, target=target, target_mask=mask,
                       goal=root[:, -1, :2])

@@ -39,7 +39,7 @@ from data_synth.navigation import OccupancyGrid, PathError, resample_path
 from data_synth.rotations import matrix_to_rot6d, rot6d_to_matrix, slerp
 
 from . import metrics
-from .conditioning import TARGET_DIM, Conditions, with_target_codes
+from .conditioning import Conditions, target_at_last_step, with_target_codes
 from .features import motion_joints
 from .sampling import sample
 from .targets import sample_targets
@@ -182,10 +182,7 @@ class Planner:
         if target is not None:
             tr, tq = motion_to_clip(target[0][None], target[1][None], frame)
             goal = motion_joints(tr[None], tq[None])[0, 0]                                    # (J, 3)
-            cond.target_mask = torch.zeros(1, self.steps, dtype=torch.bool)
-            cond.target_mask[:, -1] = True
-            cond.target = torch.zeros(1, self.steps, TARGET_DIM)
-            cond.target[:, -1] = goal.flatten()
+            cond.target, cond.target_mask = target_at_last_step(goal[None], self.steps)
             cond = with_target_codes(cond, self.vq, tr, tq)
         k = self.cfg.candidates
         idx = sample(model, cond, k=k, observed=observed, seed=int(self.rng.integers(2**31)),
