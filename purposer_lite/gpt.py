@@ -61,8 +61,13 @@ from .conditioning import TARGET_DIM, Conditions, PointNet
 from .features import FRAMES_PER_STEP, step_ends
 
 FEET = [JOINT_INDEX["left_ankle"], JOINT_INDEX["right_ankle"]]
-ODO_DIM = 22      # odometry features per step: position, to the path, to the next target's pelvis and feet, the same per step left,
-                  # steps to it, has one; then saturating copies of the offsets to the target and the path (``odometry_inputs``)
+# the odometry's features per step, in the order ``odometry_inputs`` lays them out: (what, width). The target's
+# points are its pelvis and the mid-point of its feet, 2 numbers each
+ODO_PARTS = (("position", 2), ("to the path", 2), ("to the next target's pelvis and feet", 4),
+             ("the same per step left", 4), ("steps to that target, of T'", 1), ("whether there is one", 1),
+             ("tanh of the offsets to the target", 4), ("tanh of the offset to the path", 2),
+             ("tanh of the offset to the path, finer", 2))
+ODO_DIM = sum(width for _, width in ODO_PARTS)
 ODO_GAINS = (10.0, 10.0, 30.0)   # 1/m: tanh(10 d) for the target's offsets, tanh(10 d) and tanh(30 d) for the path's
 
 MODES = {"scene": ("none", "prompt", "feature"), "action": ("none", "prompt", "feature"),
@@ -293,8 +298,10 @@ class PurposerGPT(nn.Module):
         h = has[:, sl, None].float()
         to_q = (q[:, sl] - pos.repeat(1, 1, 2)) * h
         gq, gp1, gp2 = ODO_GAINS                     # near the goal the last centimetres decide: the same offsets, saturating
-        return torch.cat([pos, to_path, to_q, to_q / tau[:, sl, None], tau[:, sl, None] / self.cfg.steps * h, h,
-                          torch.tanh(gq * to_q), torch.tanh(gp1 * to_path), torch.tanh(gp2 * to_path)], -1)
+        parts = [pos, to_path, to_q, to_q / tau[:, sl, None], tau[:, sl, None] / self.cfg.steps * h, h,
+                 torch.tanh(gq * to_q), torch.tanh(gp1 * to_path), torch.tanh(gp2 * to_path)]
+        assert [p.shape[-1] for p in parts] == [w for _, w in ODO_PARTS], "odometry_inputs and ODO_PARTS disagree"
+        return torch.cat(parts, -1)
 
     def embed_target_codes(self, codes):
         """``(B, T', G)`` target indices, -1 where a step carries none -> ``(B, T', C)`` (zero there)."""
