@@ -298,10 +298,8 @@ class PurposerGPT(nn.Module):
         h = has[:, sl, None].float()
         to_q = (q[:, sl] - pos.repeat(1, 1, 2)) * h
         gq, gp1, gp2 = ODO_GAINS                     # near the goal the last centimetres decide: the same offsets, saturating
-        parts = [pos, to_path, to_q, to_q / tau[:, sl, None], tau[:, sl, None] / self.cfg.steps * h, h,
-                 torch.tanh(gq * to_q), torch.tanh(gp1 * to_path), torch.tanh(gp2 * to_path)]
-        assert [p.shape[-1] for p in parts] == [w for _, w in ODO_PARTS], "odometry_inputs and ODO_PARTS disagree"
-        return torch.cat(parts, -1)
+        return torch.cat([pos, to_path, to_q, to_q / tau[:, sl, None], tau[:, sl, None] / self.cfg.steps * h, h,
+                          torch.tanh(gq * to_q), torch.tanh(gp1 * to_path), torch.tanh(gp2 * to_path)], -1)
 
     def embed_target_codes(self, codes):
         """``(B, T', G)`` target indices, -1 where a step carries none -> ``(B, T', C)`` (zero there)."""

@@ -34,14 +34,14 @@ def _texts(path: Path):
                     yield first.lineno + i, text, False
 
 
-def quoted_figures(path: Path) -> list:
+def quoted_figures(path: Path, root: Path = ROOT) -> list:
     found = []
     for line, text, constant in _texts(path):
         if constant:
             continue
         for m in FIGURE.finditer(text):
             if not BOUND.search(text[:m.start()]):
-                found.append(f"{path.relative_to(ROOT)}:{line}: {m.group(0)!r} in {text.strip()[:90]!r}")
+                found.append(f"{path.relative_to(root)}:{line}: {m.group(0)!r} in {text.strip()[:90]!r}")
     return found
 
 
@@ -51,12 +51,7 @@ def test_the_scanner_tells_a_measurement_from_a_bound(tmp_path):
                  'LIMIT = 0.05  # 5 cm\n'
                  'def f():\n    """A foot within 1 cm of the floor and slower than 0.2 m/s is planted."""\n'
                  '    return 1  # trains in 3 minutes\n')
-    global ROOT
-    old, ROOT = ROOT, tmp_path
-    try:
-        hits = quoted_figures(p)
-    finally:
-        ROOT = old
+    hits = quoted_figures(p, tmp_path)
     assert sorted(h.split(": ")[1].split(" in ")[0] for h in hits) == ["'3 minutes'", "'3.1 cm'", "'4.2 cm'"], hits
 
 

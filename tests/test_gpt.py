@@ -357,6 +357,9 @@ def test_odometry_inputs_point_at_the_next_target():
     pos = torch.full((1, T, 2), 0.47)                                 # the body 3 cm short in x at every step
     f = m.odometry_inputs(pos, m.steer(c, T, 1, pos.device))
     assert f.shape == (1, T, ODO_DIM) and ODO_DIM == 22              # 22: the width every trained checkpoint has
+    from purposer_lite.gpt import ODO_PARTS
+    starts = torch.tensor([0] + [w for _, w in ODO_PARTS]).cumsum(0).tolist()
+    assert starts == [0, 2, 4, 8, 12, 13, 14, 18, 20, 22]              # the blocks read below, where ODO_PARTS says
     to_q = f[0, :, 4:8]                                               # pelvis and feet minus the position
     assert torch.allclose(to_q[:4], torch.tensor([0.03, -0.47]).repeat(2).expand(4, 4), atol=1e-6)  # steps 0..3: step 3's
     assert torch.allclose(to_q[4:], torch.tensor([0.53, -0.27]).repeat(2).expand(T - 4, 4), atol=1e-6)

@@ -365,7 +365,9 @@ def test_a_checkpoint_with_nan_weights_is_refused_on_write_and_on_read(tmp_path)
         save_checkpoint(tmp_path / "m.pt", "vq", {}, model)
     assert not (tmp_path / "m.pt").exists()
     # one written some other way (an older version, a damaged cache) is refused when read
-    torch.save({"kind": "vq", "format": load_checkpoint.__globals__["FORMAT"], "config": {}, "meta": {},
+    from purposer_lite.checkpoint import FORMAT
+
+    torch.save({"kind": "vq", "format": FORMAT, "config": {}, "meta": {},
                 "state_dict": model.state_dict()}, tmp_path / "m.pt")
     with pytest.raises(CheckpointError, match="holds NaN or inf weights \\(weight\\)"):
         load_checkpoint(tmp_path / "m.pt", "vq")
